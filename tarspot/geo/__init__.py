@@ -1,0 +1,1 @@
+"""Geometry: Earth projections (NED <-> WGS 84), camera models and ray-ground projection."""
