@@ -1,0 +1,732 @@
+"""Masks -> georeferenced detections; detections -> de-duplicated suspects and a severity grid.
+
+Pure computation: arrays, DataFrames and frozen dataclasses in, DataFrames out. The ray-ground
+projection is the contracted ``tarspot.geo.project.pixels_to_ground`` (passed explicitly as
+``project=`` in tests that build their own camera; imported lazily otherwise).
+
+Frames and units
+----------------
+Positions are local NED about the flight's origin (``north_m, east_m``); lat/lon come from the
+autopilot's own projection (:func:`tarspot.geo.earth.ned_to_geodetic`). The severity grid lives in a
+local metric frame rotated by ``azimuth_rad`` (clockwise from north; 0 = cells aligned to north, or
+the row/flight direction), anchored at the origin, so cell ``(i, j)`` covers
+``i*cell <= along < (i+1)*cell`` and ``j*cell <= across < (j+1)*cell``.
+
+Uncertainty (notes/georef.md §2.5): each detection carries ``sigma_m``, the DRMS horizontal error
+from GPS, attitude, altitude, unmodelled canopy height, focal length and time sync at its off-nadir
+angle. Clustering links two detections only when their distance is compatible with both sigmas.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from tarspot.geo.earth import Origin, ned_to_geodetic
+
+ProjectFn = Callable[..., tuple[np.ndarray, np.ndarray, np.ndarray]]
+"""``pixels_to_ground(cam, u, v, *, roll_rad, pitch_rad, yaw_rad, height_m) -> (dn, de, valid)``."""
+
+DETECTION_COLUMNS: tuple[str, ...] = (
+    "frame_index",
+    "t_video_s",
+    "t_log_s",
+    "blob",
+    "area_px",
+    "area_m2",
+    "dry_frac",
+    "score",
+    "u_px",
+    "v_px",
+    "bbox_u0_px",
+    "bbox_v0_px",
+    "bbox_u1_px",
+    "bbox_v1_px",
+    "north_m",
+    "east_m",
+    "lat_deg",
+    "lon_deg",
+    "off_nadir_rad",
+    "gsd_m",
+    "sigma_m",
+    "sharpness",
+)
+"""Columns of a detections table (one row per connected component in one frame).
+
+``area_px`` pixels, ``area_m2`` ground area of the blob on the target plane, ``dry_frac`` share of
+dry-leaf pixels in a window twice the blob's box (local severity), ``score`` = ``dry_frac`` in 0..1,
+``u_px, v_px`` centroid, ``bbox_*`` inclusive-exclusive pixel box, ``north_m, east_m`` local NED,
+``off_nadir_rad`` angle of the centroid ray from the vertical, ``gsd_m`` ground sample distance at
+the centroid, ``sigma_m`` DRMS position uncertainty, ``sharpness`` the frame's blur ratio (1 = as
+sharp as the scene baseline).
+"""
+
+SUSPECT_COLUMNS: tuple[str, ...] = (
+    "suspect_id",
+    "lat_deg",
+    "lon_deg",
+    "north_m",
+    "east_m",
+    "sigma_m",
+    "spread_m",
+    "n_hits",
+    "n_frames",
+    "score_max",
+    "score_mean",
+    "area_m2_max",
+    "best_frame",
+    "best_t_video_s",
+    "first_t_log_s",
+    "last_t_log_s",
+    "status",
+)
+
+GRID_COLUMNS: tuple[str, ...] = (
+    "cell_i",
+    "cell_j",
+    "north_m",
+    "east_m",
+    "lat_deg",
+    "lon_deg",
+    "observed_m2",
+    "dry_m2",
+    "dry_frac",
+    "observed_frac",
+    "n_looks",
+    "severity",
+    "n_suspects",
+)
+"""Severity grid columns: cell indices, centre (local NED and WGS 84), area observed summed over
+looks (m²), dry-leaf area summed over looks (m²), ``dry_frac = dry_m2 / observed_m2``, the largest
+single-look share of the cell seen (0..1), looks (frames seeing ≥ ``min_look_frac`` of the cell),
+severity class 0..3 and suspects inside."""
+
+
+# ---------------------------------------------------------------------------------- poses, budget
+@dataclass(frozen=True)
+class ViewPose:
+    """Where the camera was for one frame, as the detector needs it.
+
+    Attributes
+    ----------
+    frame_index : int
+        Video frame index.
+    t_video_s, t_log_s : float
+        Frame time on the video clock and on the log clock (s).
+    north_m, east_m, down_m : float
+        Camera position, local NED about the flight origin (m).
+    height_m : float
+        Vertical distance from the camera down to the target plane (AGL minus canopy height), m.
+    roll_rad, pitch_rad, yaw_rad : float
+        Body attitude (ZYX, FRD -> NED).
+    speed_m_s, rate_rad_s : float
+        Ground speed and body angular rate magnitude (for the sync term of the budget).
+    attitude_known : bool
+        False when the log had no attitude and nadir was assumed.
+    """
+
+    frame_index: int
+    t_video_s: float
+    t_log_s: float
+    north_m: float
+    east_m: float
+    down_m: float
+    height_m: float
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    speed_m_s: float = 0.0
+    rate_rad_s: float = 0.0
+    attitude_known: bool = True
+
+    @classmethod
+    def from_row(
+        cls,
+        row: Mapping[str, Any],
+        *,
+        frame_index: int,
+        canopy_height_m: float = 0.0,
+        attitude_known: bool = True,
+    ) -> ViewPose:
+        """Build from a ``sync.frame_poses`` row (columns named as in the contract)."""
+
+        def f(name: str, default: float = 0.0) -> float:
+            v = row.get(name, default)
+            v = float(v) if v is not None else default
+            return v if math.isfinite(v) else default
+
+        rate = math.sqrt(f("p_rad_s") ** 2 + f("q_rad_s") ** 2 + f("r_rad_s") ** 2)
+        return cls(
+            frame_index=int(frame_index),
+            t_video_s=f("t_video_s"),
+            t_log_s=f("t_log_s"),
+            north_m=f("north_m"),
+            east_m=f("east_m"),
+            down_m=f("down_m"),
+            height_m=float(row.get("agl_m", float("nan"))) - canopy_height_m,
+            roll_rad=f("roll_rad") if attitude_known else 0.0,
+            pitch_rad=f("pitch_rad") if attitude_known else 0.0,
+            yaw_rad=f("yaw_rad"),
+            speed_m_s=f("speed_m_s"),
+            rate_rad_s=rate,
+            attitude_known=attitude_known,
+        )
+
+
+@dataclass(frozen=True)
+class ErrorBudget:
+    """Standard errors feeding the georeferencing error budget (notes/georef.md §2.5).
+
+    ``gps_sigma_m`` is per horizontal axis (a "1.5 m CEP" receiver is ≈1.27 m per axis).
+    ``no_attitude_tilt_deg`` / ``no_attitude_yaw_deg`` replace the attitude terms when the log had
+    no attitude (nadir assumed). ``sync_sigma_s`` is the camera-log time error.
+    """
+
+    gps_sigma_m: float = 1.27
+    tilt_sigma_deg: float = 1.0
+    yaw_sigma_deg: float = 3.0
+    height_sigma_m: float = 1.0
+    canopy_sigma_m: float = 0.3
+    focal_rel_sigma: float = 0.01
+    sync_sigma_s: float = 0.02
+    no_attitude_tilt_deg: float = 8.0
+    no_attitude_yaw_deg: float = 10.0
+
+    def components(
+        self,
+        *,
+        height_m: np.ndarray | float,
+        off_nadir_rad: np.ndarray | float,
+        speed_m_s: float = 0.0,
+        rate_rad_s: float = 0.0,
+        attitude_known: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Radial and tangential 1-σ horizontal errors (m), sync term included in both halves."""
+        h = np.asarray(height_m, dtype=np.float64)
+        th = np.clip(np.asarray(off_nadir_rad, dtype=np.float64), 0.0, math.radians(85.0))
+        tilt = math.radians(self.tilt_sigma_deg if attitude_known else self.no_attitude_tilt_deg)
+        yaw = math.radians(self.yaw_sigma_deg if attitude_known else self.no_attitude_yaw_deg)
+        tan, cos = np.tan(th), np.cos(th)
+        r = h * tan
+        g2 = self.gps_sigma_m**2
+        sync2 = (speed_m_s * self.sync_sigma_s) ** 2 + (h * rate_rad_s * self.sync_sigma_s) ** 2
+        rad2 = (
+            g2
+            + (h * tilt / cos**2) ** 2
+            + (tan * self.height_sigma_m) ** 2
+            + (tan * self.canopy_sigma_m) ** 2
+            + (r * self.focal_rel_sigma) ** 2
+            + sync2 / 2
+        )
+        tan2 = g2 + (h * tilt / cos) ** 2 + (r * yaw) ** 2 + sync2 / 2
+        return np.sqrt(rad2), np.sqrt(tan2)
+
+    def drms_m(self, **kwargs: Any) -> np.ndarray:
+        """DRMS horizontal error sqrt(σ_r² + σ_t²) in metres (same keywords as :meth:`components`)."""
+        sr, st = self.components(**kwargs)
+        return np.sqrt(sr**2 + st**2)
+
+
+def gps_sigma_for_fix(fix_type: float, default_m: float) -> float:
+    """Per-axis GNSS σ for a MAVLink fix type: RTK fixed 0.03 m, RTK float 0.3 m, DGPS 0.7 m."""
+    if not math.isfinite(fix_type):
+        return default_m
+    if fix_type >= 6:
+        return 0.03
+    if fix_type >= 5:
+        return 0.3
+    if fix_type >= 4:
+        return min(0.7, default_m)
+    return default_m
+
+
+def _default_project() -> ProjectFn:
+    from tarspot.geo.project import pixels_to_ground
+
+    return pixels_to_ground
+
+
+def _integral(mask: np.ndarray) -> np.ndarray:
+    ii = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), dtype=np.int64)
+    np.cumsum(np.cumsum(mask, axis=0, dtype=np.int64), axis=1, out=ii[1:, 1:])
+    return ii
+
+
+def _box_sum(ii: np.ndarray, v0: Any, u0: Any, v1: Any, u1: Any) -> Any:
+    return ii[v1, u1] - ii[v0, u1] - ii[v1, u0] + ii[v0, u0]
+
+
+# ---------------------------------------------------------------------------------- per frame
+def detect_frame(
+    mask: np.ndarray,
+    pose: ViewPose,
+    camera: Any,
+    *,
+    origin: Origin,
+    budget: ErrorBudget | None = None,
+    min_area_px: int = 4,
+    max_off_nadir_deg: float = 60.0,
+    sharpness: float = float("nan"),
+    project: ProjectFn | None = None,
+) -> pd.DataFrame:
+    """Connected components of one frame's dry-leaf mask, georeferenced.
+
+    Parameters
+    ----------
+    mask : (H, W) bool
+        Dry-leaf mask of the frame (already post-processed).
+    pose : ViewPose
+        Camera pose at the frame time; ``pose.height_m`` must be positive.
+    camera : Camera
+        Lens model accepted by ``project`` (the contracted :class:`tarspot.geo.camera.Camera`).
+    origin : Origin
+        Local NED origin and projection used for lat/lon.
+    min_area_px : int
+        Smaller components are ignored (8-connectivity).
+    max_off_nadir_deg : float
+        Components seen further than this from the vertical are dropped (canopy-height errors grow
+        with tan θ; notes/georef.md §2.5).
+
+    Returns
+    -------
+    DataFrame with :data:`DETECTION_COLUMNS`, one row per kept component.
+    """
+    import cv2
+
+    m = np.ascontiguousarray(mask, dtype=np.uint8)
+    empty = pd.DataFrame({c: pd.Series(dtype=np.float64) for c in DETECTION_COLUMNS})
+    if not (pose.height_m > 0 and math.isfinite(pose.height_m)) or not m.any():
+        return empty
+    n, _labels, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+    keep = np.nonzero(stats[1:, cv2.CC_STAT_AREA] >= max(int(min_area_px), 1))[0] + 1
+    if keep.size == 0:
+        return empty
+    st = stats[keep]
+    u = cents[keep, 0].astype(np.float64)
+    v = cents[keep, 1].astype(np.float64)
+    proj = project or _default_project()
+    att = {"roll_rad": pose.roll_rad, "pitch_rad": pose.pitch_rad, "yaw_rad": pose.yaw_rad}
+    uu = np.concatenate([u, u + 1.0, u])
+    vv = np.concatenate([v, v, v + 1.0])
+    dn, de, ok = proj(camera, uu, vv, height_m=pose.height_m, **att)
+    dn, de, ok = (np.asarray(x) for x in (dn, de, ok))
+    k = len(u)
+    n0, e0, ok0 = dn[:k], de[:k], ok[:k] & ok[k : 2 * k] & ok[2 * k :]
+    # Ground area of one pixel = |det J| with J from one-pixel steps in u and v.
+    jun, jue = dn[k : 2 * k] - n0, de[k : 2 * k] - e0
+    jvn, jve = dn[2 * k :] - n0, de[2 * k :] - e0
+    px_area = np.abs(jun * jve - jue * jvn)
+    gsd = np.sqrt(px_area)
+    off = np.arctan2(np.hypot(n0, e0), pose.height_m)
+    good = ok0 & np.isfinite(n0) & np.isfinite(e0) & (off <= math.radians(max_off_nadir_deg))
+    if not good.any():
+        return empty
+    x0 = st[:, cv2.CC_STAT_LEFT].astype(np.int64)
+    y0 = st[:, cv2.CC_STAT_TOP].astype(np.int64)
+    w = st[:, cv2.CC_STAT_WIDTH].astype(np.int64)
+    h = st[:, cv2.CC_STAT_HEIGHT].astype(np.int64)
+    area = st[:, cv2.CC_STAT_AREA].astype(np.int64)
+    H, W = m.shape
+    ii = _integral(m)
+    wu0, wv0 = np.clip(x0 - w // 2, 0, W), np.clip(y0 - h // 2, 0, H)
+    wu1, wv1 = np.clip(x0 + w + w // 2, 0, W), np.clip(y0 + h + h // 2, 0, H)
+    win = np.maximum((wu1 - wu0) * (wv1 - wv0), 1)
+    dry = _box_sum(ii, wv0, wu0, wv1, wu1) / win
+    budget = budget or ErrorBudget()
+    sigma = budget.drms_m(
+        height_m=pose.height_m,
+        off_nadir_rad=off,
+        speed_m_s=pose.speed_m_s,
+        rate_rad_s=pose.rate_rad_s,
+        attitude_known=pose.attitude_known,
+    )
+    north = pose.north_m + n0
+    east = pose.east_m + e0
+    lat, lon, _ = ned_to_geodetic(north, east, np.full(k, pose.down_m + pose.height_m), origin)
+    df = pd.DataFrame(
+        {
+            "frame_index": np.full(k, pose.frame_index, dtype=np.int64),
+            "t_video_s": pose.t_video_s,
+            "t_log_s": pose.t_log_s,
+            "blob": keep.astype(np.int64),
+            "area_px": area,
+            "area_m2": area * px_area,
+            "dry_frac": dry,
+            "score": dry,
+            "u_px": u,
+            "v_px": v,
+            "bbox_u0_px": x0,
+            "bbox_v0_px": y0,
+            "bbox_u1_px": x0 + w,
+            "bbox_v1_px": y0 + h,
+            "north_m": north,
+            "east_m": east,
+            "lat_deg": lat,
+            "lon_deg": lon,
+            "off_nadir_rad": off,
+            "gsd_m": gsd,
+            "sigma_m": sigma,
+            "sharpness": float(sharpness),
+        }
+    )
+    return df[good].reset_index(drop=True)
+
+
+def frame_footprint(
+    pose: ViewPose,
+    camera: Any,
+    *,
+    n_per_edge: int = 20,
+    max_range_factor: float = 3.0,
+    project: ProjectFn | None = None,
+) -> np.ndarray:
+    """Ground outline of the frame as (K, 2) absolute ``north_m, east_m`` (closed ring not repeated).
+
+    Rays at or above the horizon, or landing further than ``max_range_factor × height`` from the
+    nadir point, are clipped to that range along their azimuth, so Wide lenses at large tilt give a
+    bounded polygon. Empty (0, 2) when the height is not positive.
+    """
+    if not (pose.height_m > 0):
+        return np.zeros((0, 2))
+    w, h = float(camera.width), float(camera.height)
+    t = np.linspace(0.0, 1.0, n_per_edge, endpoint=False)
+    u = np.concatenate([t * w, np.full_like(t, w), (1 - t) * w, np.zeros_like(t)])
+    v = np.concatenate([np.zeros_like(t), t * h, np.full_like(t, h), (1 - t) * h])
+    proj = project or _default_project()
+    dn, de, ok = proj(
+        camera,
+        u,
+        v,
+        roll_rad=pose.roll_rad,
+        pitch_rad=pose.pitch_rad,
+        yaw_rad=pose.yaw_rad,
+        height_m=pose.height_m,
+    )
+    dn, de, ok = np.asarray(dn, float), np.asarray(de, float), np.asarray(ok, bool)
+    ok &= np.isfinite(dn) & np.isfinite(de)
+    if not ok.any():
+        return np.zeros((0, 2))
+    dn, de = dn[ok], de[ok]
+    rng = np.hypot(dn, de)
+    cap = max_range_factor * pose.height_m
+    s = np.where(rng > cap, cap / np.maximum(rng, 1e-12), 1.0)
+    return np.column_stack([pose.north_m + dn * s, pose.east_m + de * s])
+
+
+# ---------------------------------------------------------------------------------- grid
+@dataclass(frozen=True)
+class GridSpec:
+    """A square-cell grid in local metres, rotated by ``azimuth_rad`` (clockwise from north)."""
+
+    cell_m: float = 5.0
+    azimuth_rad: float = 0.0
+
+    def to_grid(self, north_m: np.ndarray, east_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local NED -> (along, across) metres in the grid frame."""
+        c, s = math.cos(self.azimuth_rad), math.sin(self.azimuth_rad)
+        n, e = np.asarray(north_m, float), np.asarray(east_m, float)
+        return n * c + e * s, -n * s + e * c
+
+    def to_ned(self, along_m: np.ndarray, across_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(along, across) grid metres -> local (north_m, east_m)."""
+        c, s = math.cos(self.azimuth_rad), math.sin(self.azimuth_rad)
+        a, x = np.asarray(along_m, float), np.asarray(across_m, float)
+        return a * c - x * s, a * s + x * c
+
+    def cell_of(self, north_m: np.ndarray, east_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a, x = self.to_grid(north_m, east_m)
+        return np.floor(a / self.cell_m).astype(np.int64), np.floor(x / self.cell_m).astype(np.int64)
+
+    def centres(self, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cell centres as local (north_m, east_m)."""
+        return self.to_ned((np.asarray(i) + 0.5) * self.cell_m, (np.asarray(j) + 0.5) * self.cell_m)
+
+    def corners(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """(N, 4, 2) local (north, east) corners per cell, counter-clockwise seen on a map (E-N).
+
+        On a map with east to the right and north up, going along-axis (north for azimuth 0) then
+        across (east) is clockwise, so corners are ordered (0,0), (0,1), (1,1), (1,0) in
+        (along, across) which is counter-clockwise in (east, north).
+        """
+        i = np.asarray(i, float)[:, None]
+        j = np.asarray(j, float)[:, None]
+        da = np.array([0.0, 0.0, 1.0, 1.0])[None, :]
+        dx = np.array([0.0, 1.0, 1.0, 0.0])[None, :]
+        n, e = self.to_ned((i + da) * self.cell_m, (j + dx) * self.cell_m)
+        return np.stack([n, e], axis=-1)
+
+
+CELL_COLUMNS: tuple[str, ...] = ("frame_index", "cell_i", "cell_j", "observed_m2", "dry_m2")
+
+
+def frame_cell_coverage(
+    mask: np.ndarray,
+    pose: ViewPose,
+    camera: Any,
+    grid: GridSpec,
+    *,
+    step_px: int = 8,
+    max_range_factor: float = 3.0,
+    project: ProjectFn | None = None,
+) -> pd.DataFrame:
+    """Observed and dry-leaf ground area per grid cell for one frame.
+
+    The image is tiled in ``step_px`` blocks; block corners are projected to the ground, each block's
+    ground area is the shoelace area of its four projected corners (exact for any lens up to the
+    tiling), and its dry area is that area times the block's dry-pixel share. Blocks are binned by
+    the cell of their centre. Returns :data:`CELL_COLUMNS` (frame_index, cell_i, cell_j,
+    observed_m2, dry_m2).
+    """
+    empty = pd.DataFrame({c: pd.Series(dtype=np.float64) for c in CELL_COLUMNS})
+    if not (pose.height_m > 0 and math.isfinite(pose.height_m)):
+        return empty
+    H, W = mask.shape
+    step = max(int(step_px), 1)
+    us = np.unique(np.append(np.arange(0, W, step), W))
+    vs = np.unique(np.append(np.arange(0, H, step), H))
+    uu, vv = np.meshgrid(us.astype(float), vs.astype(float))
+    proj = project or _default_project()
+    dn, de, ok = proj(
+        camera,
+        uu.ravel(),
+        vv.ravel(),
+        roll_rad=pose.roll_rad,
+        pitch_rad=pose.pitch_rad,
+        yaw_rad=pose.yaw_rad,
+        height_m=pose.height_m,
+    )
+    shape = uu.shape
+    dn = np.where(np.asarray(ok, bool), np.asarray(dn, float), np.nan).reshape(shape)
+    de = np.where(np.asarray(ok, bool), np.asarray(de, float), np.nan).reshape(shape)
+    far = np.hypot(dn, de) > max_range_factor * pose.height_m
+    dn[far] = np.nan
+    # corners a(00) b(01) c(11) d(10) in (row, col)
+    an, ae = dn[:-1, :-1], de[:-1, :-1]
+    bn, be = dn[:-1, 1:], de[:-1, 1:]
+    cn, ce = dn[1:, 1:], de[1:, 1:]
+    qn, qe = dn[1:, :-1], de[1:, :-1]
+    area = 0.5 * np.abs((an - cn) * (be - qe) - (bn - qn) * (ae - ce))
+    cen_n = pose.north_m + (an + bn + cn + qn) / 4
+    cen_e = pose.east_m + (ae + be + ce + qe) / 4
+    ii = _integral(np.asarray(mask, dtype=np.uint8))
+    v0, v1 = vs[:-1, None], vs[1:, None]
+    u0, u1 = us[None, :-1], us[None, 1:]
+    npx = (v1 - v0) * (u1 - u0)
+    frac = _box_sum(ii, v0, u0, v1, u1) / np.maximum(npx, 1)
+    good = np.isfinite(area)
+    if not good.any():
+        return empty
+    ci, cj = grid.cell_of(cen_n[good], cen_e[good])
+    a = area[good]
+    d = a * frac[good]
+    key = pd.DataFrame({"cell_i": ci, "cell_j": cj, "observed_m2": a, "dry_m2": d})
+    out = key.groupby(["cell_i", "cell_j"], sort=True, as_index=False).sum()
+    out.insert(0, "frame_index", np.int64(pose.frame_index))
+    return out
+
+
+@dataclass(frozen=True)
+class SeverityClasses:
+    """Dry-leaf area fraction limits for severity classes 1, 2, 3 (class 0 below the first)."""
+
+    limits: tuple[float, float, float] = (0.002, 0.01, 0.05)
+
+    def classify(self, frac: np.ndarray) -> np.ndarray:
+        return np.searchsorted(np.asarray(self.limits), np.asarray(frac, float), side="right")
+
+
+def severity_grid(
+    cells: pd.DataFrame,
+    grid: GridSpec,
+    *,
+    origin: Origin,
+    classes: SeverityClasses | None = None,
+    min_look_frac: float = 0.25,
+    min_observed_frac: float = 0.2,
+    suspects: pd.DataFrame | None = None,
+) -> pd.DataFrame:
+    """Combine per-frame cell contributions (:func:`frame_cell_coverage`) into the severity grid.
+
+    ``dry_frac`` = Σ dry area / Σ observed area over all looks (so a cell seen five times is an
+    average of five views, not five times the disease). Cells whose best single look covers less
+    than ``min_observed_frac`` of the cell are left out (edges of the swath). Returns
+    :data:`GRID_COLUMNS`.
+    """
+    classes = classes or SeverityClasses()
+    if len(cells) == 0:
+        return pd.DataFrame({c: pd.Series(dtype=np.float64) for c in GRID_COLUMNS})
+    cell_area = grid.cell_m**2
+    per_look = cells.groupby(["cell_i", "cell_j", "frame_index"], as_index=False)[
+        ["observed_m2", "dry_m2"]
+    ].sum()
+    per_look["look_frac"] = per_look["observed_m2"] / cell_area
+    per_look["is_look"] = per_look["look_frac"] >= min_look_frac
+    g = per_look.groupby(["cell_i", "cell_j"], as_index=False).agg(
+        observed_m2=("observed_m2", "sum"),
+        dry_m2=("dry_m2", "sum"),
+        observed_frac=("look_frac", "max"),
+        n_looks=("is_look", "sum"),
+    )
+    g = g[g["observed_frac"] >= min_observed_frac].reset_index(drop=True)
+    g["observed_frac"] = g["observed_frac"].clip(upper=1.0)
+    g["dry_frac"] = g["dry_m2"] / g["observed_m2"].where(g["observed_m2"] > 0)
+    g["severity"] = classes.classify(g["dry_frac"].fillna(0.0).to_numpy()).astype(np.int64)
+    n, e = grid.centres(g["cell_i"].to_numpy(), g["cell_j"].to_numpy())
+    g["north_m"], g["east_m"] = n, e
+    lat, lon, _ = ned_to_geodetic(n, e, np.zeros_like(n), origin)
+    g["lat_deg"], g["lon_deg"] = lat, lon
+    g["n_looks"] = g["n_looks"].astype(np.int64)
+    g["n_suspects"] = np.int64(0)
+    if suspects is not None and len(suspects):
+        si, sj = grid.cell_of(suspects["north_m"].to_numpy(), suspects["east_m"].to_numpy())
+        cnt = pd.DataFrame({"cell_i": si, "cell_j": sj}).value_counts()
+        idx = pd.MultiIndex.from_arrays([g["cell_i"], g["cell_j"]])
+        g["n_suspects"] = cnt.reindex(idx).fillna(0).to_numpy().astype(np.int64)
+    return g[list(GRID_COLUMNS)]
+
+
+def track_azimuth_rad(north_m: np.ndarray, east_m: np.ndarray) -> float:
+    """Dominant line direction of a track (clockwise from north, in [0, π)), axial mean.
+
+    Uses doubled angles of successive displacements weighted by length, so back-and-forth lawnmower
+    legs reinforce each other. 0 when the track does not move.
+    """
+    dn = np.diff(np.asarray(north_m, float))
+    de = np.diff(np.asarray(east_m, float))
+    ok = np.isfinite(dn) & np.isfinite(de)
+    dn, de = dn[ok], de[ok]
+    length = np.hypot(dn, de)
+    if length.sum() <= 0:
+        return 0.0
+    ang = np.arctan2(de, dn)
+    c = np.sum(length * np.cos(2 * ang))
+    s = np.sum(length * np.sin(2 * ang))
+    return float((0.5 * math.atan2(s, c)) % math.pi)
+
+
+# ---------------------------------------------------------------------------------- suspects
+@dataclass(frozen=True)
+class ClusterOptions:
+    """How detections are merged into suspects.
+
+    Two detections are linked when their distance is within ``k_sigma`` standard deviations of the
+    difference of two independent positions with the detections' sigmas (per axis σ = DRMS/√2), but
+    never beyond ``max_link_m`` (prevents chaining a whole field with standard GPS) and always
+    within ``min_link_m`` (the blob's own extent). Suspects seen in at least ``min_frames`` frames
+    are ``confirmed``, others ``tentative``.
+    """
+
+    k_sigma: float = 2.45
+    max_link_m: float = 2.5
+    min_link_m: float = 0.3
+    min_frames: int = 2
+
+
+def cluster_labels(
+    north_m: np.ndarray, east_m: np.ndarray, sigma_m: np.ndarray, options: ClusterOptions
+) -> np.ndarray:
+    """Cluster id per point: connected components of the uncertainty-aware radius graph."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n = len(north_m)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    pts = np.column_stack([north_m, east_m])
+    pairs = cKDTree(pts).query_pairs(options.max_link_m, output_type="ndarray")
+    if len(pairs):
+        a, b = pairs[:, 0], pairs[:, 1]
+        d = np.hypot(*(pts[a] - pts[b]).T)
+        s = np.asarray(sigma_m, float)
+        lim = options.k_sigma * np.sqrt((s[a] ** 2 + s[b] ** 2) / 2.0)
+        lim = np.clip(lim, options.min_link_m, options.max_link_m)
+        sel = d <= lim
+        a, b = a[sel], b[sel]
+    else:
+        a = b = np.zeros(0, dtype=np.int64)
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return labels.astype(np.int64)
+
+
+def aggregate(
+    detections: pd.DataFrame,
+    *,
+    origin: Origin,
+    options: ClusterOptions | None = None,
+) -> pd.DataFrame:
+    """De-duplicate detections across frames into suspects (:data:`SUSPECT_COLUMNS`).
+
+    Position: inverse-variance weighted mean (w = 1/σ²). ``spread_m``: weighted RMS distance of the
+    members from that mean. ``sigma_m`` = sqrt(σ_typ² + spread²) with σ_typ = sqrt(n / Σw): the
+    members' errors are mostly a shared GPS bias, so averaging does not shrink them by √n.
+    ``best_frame``: the member maximising score × cos²(off-nadir) × sharpness. Sorted by
+    ``score_max`` descending; ``suspect_id`` 1..N in that order.
+    """
+    options = options or ClusterOptions()
+    if len(detections) == 0:
+        return pd.DataFrame({c: pd.Series(dtype=np.float64) for c in SUSPECT_COLUMNS})
+    d = detections.reset_index(drop=True)
+    sig = np.maximum(d["sigma_m"].to_numpy(float), 1e-3)
+    lab = cluster_labels(d["north_m"].to_numpy(float), d["east_m"].to_numpy(float), sig, options)
+    w = 1.0 / sig**2
+    sharp = d["sharpness"].to_numpy(float) if "sharpness" in d else np.ones(len(d))
+    sharp = np.where(np.isfinite(sharp), sharp, 1.0)
+    quality = d["score"].to_numpy(float) * np.cos(d["off_nadir_rad"].to_numpy(float)) ** 2 * sharp
+    work = pd.DataFrame(
+        {
+            "lab": lab,
+            "w": w,
+            "wn": w * d["north_m"].to_numpy(float),
+            "we": w * d["east_m"].to_numpy(float),
+            "quality": quality,
+        }
+    )
+    sums = work.groupby("lab")[["w", "wn", "we"]].sum()
+    mn = (sums["wn"] / sums["w"]).reindex(lab).to_numpy()
+    me = (sums["we"] / sums["w"]).reindex(lab).to_numpy()
+    work["wd2"] = w * ((d["north_m"].to_numpy(float) - mn) ** 2 + (d["east_m"].to_numpy(float) - me) ** 2)
+    g = pd.concat([d, work[["lab", "w", "wd2", "quality"]]], axis=1).groupby("lab")
+    best_idx = g["quality"].idxmax()
+    out = pd.DataFrame(
+        {
+            "north_m": sums["wn"] / sums["w"],
+            "east_m": sums["we"] / sums["w"],
+            "spread_m": np.sqrt(g["wd2"].sum() / sums["w"]),
+            "sigma_typ": np.sqrt(g.size() / sums["w"]),
+            "n_hits": g.size(),
+            "n_frames": g["frame_index"].nunique(),
+            "score_max": g["score"].max(),
+            "score_mean": g["score"].mean(),
+            "area_m2_max": g["area_m2"].max(),
+            "best_frame": d.loc[best_idx.to_numpy(), "frame_index"].to_numpy(),
+            "best_t_video_s": d.loc[best_idx.to_numpy(), "t_video_s"].to_numpy(),
+            "first_t_log_s": g["t_log_s"].min(),
+            "last_t_log_s": g["t_log_s"].max(),
+        }
+    )
+    out["sigma_m"] = np.sqrt(out.pop("sigma_typ") ** 2 + out["spread_m"] ** 2)
+    out["status"] = np.where(out["n_frames"] >= options.min_frames, "confirmed", "tentative")
+    out = out.sort_values(["score_max", "n_hits"], ascending=[False, False], kind="stable")
+    out = out.reset_index(drop=True)
+    out["suspect_id"] = np.arange(1, len(out) + 1, dtype=np.int64)
+    n = out["north_m"].to_numpy(float)
+    lat, lon, _ = ned_to_geodetic(n, out["east_m"].to_numpy(float), np.zeros_like(n), origin)
+    out["lat_deg"], out["lon_deg"] = lat, lon
+    for c in ("n_hits", "n_frames", "best_frame"):
+        out[c] = out[c].astype(np.int64)
+    return out[list(SUSPECT_COLUMNS)]
+
+
+def validate_detections(df: pd.DataFrame) -> pd.DataFrame:
+    """Raise ``ValueError`` unless ``df`` has every column of :data:`DETECTION_COLUMNS`."""
+    missing = [c for c in DETECTION_COLUMNS if c not in df.columns]
+    if missing:
+        raise ValueError(f"detections table lacks columns: {', '.join(missing)}")
+    return df

@@ -1,0 +1,212 @@
+"""Detection, error budget, severity grid and suspect clustering on constructed inputs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tarspot import detect as D
+from tarspot.geo.earth import Origin, geodetic_to_ned
+from test_detect_support import PinholeCam, pinhole_to_ground
+
+ORIGIN = Origin(40.0, -88.0, 200.0, "wgs84")
+CAM = PinholeCam()
+
+
+def pose(**kw):
+    base = dict(frame_index=7, t_video_s=1.0, t_log_s=11.0, north_m=0.0, east_m=0.0,
+                down_m=-10.0, height_m=10.0)
+    base.update(kw)
+    return D.ViewPose(**base)
+
+
+def blob_mask(u0, v0, w, h, shape=(360, 640)):
+    m = np.zeros(shape, bool)
+    m[v0:v0 + h, u0:u0 + w] = True
+    return m
+
+
+def test_nadir_blob_geometry_image_top_is_north():
+    m = blob_mask(320 - 5 + 100, 180 - 5 - 60, 10, 10)  # right of centre and above it
+    det = D.detect_frame(m, pose(), CAM, origin=ORIGIN, project=pinhole_to_ground)
+    assert len(det) == 1
+    r = det.iloc[0]
+    gsd = 10.0 / 320.0
+    # centroid at (u,v) = (419.5, 119.5): east = (419.5-320)*gsd, north = (180-119.5)*gsd
+    assert r.east_m == pytest.approx(99.5 * gsd, abs=1e-9)
+    assert r.north_m == pytest.approx(60.5 * gsd, abs=1e-9)
+    assert r.area_px == 100
+    assert r.area_m2 == pytest.approx(100 * gsd**2, rel=1e-9)
+    assert r.gsd_m == pytest.approx(gsd, rel=1e-9)
+    assert (r.bbox_u0_px, r.bbox_v0_px, r.bbox_u1_px, r.bbox_v1_px) == (415, 115, 425, 125)
+    # lat/lon agree with the projection of the local offset
+    n, e, _ = geodetic_to_ned(r.lat_deg, r.lon_deg, ORIGIN.alt_m, ORIGIN)
+    assert n == pytest.approx(r.north_m, abs=1e-3) and e == pytest.approx(r.east_m, abs=1e-3)
+    # window twice the box: 100 dry pixels in a 20x20 window
+    assert r.dry_frac == pytest.approx(0.25)
+    assert r.frame_index == 7 and r.t_log_s == 11.0
+
+
+def test_yaw_90_turns_image_top_east_and_small_blobs_dropped():
+    m = blob_mask(315, 80, 10, 10) | blob_mask(10, 10, 1, 1)
+    det = D.detect_frame(m, pose(yaw_rad=math.pi / 2), CAM, origin=ORIGIN,
+                         project=pinhole_to_ground, min_area_px=4)
+    assert len(det) == 1
+    assert det.iloc[0].east_m == pytest.approx(95.5 / 32) and abs(det.iloc[0].north_m) < 0.02
+
+
+def test_off_nadir_cut_and_empty_inputs():
+    m = blob_mask(0, 0, 6, 6)
+    det = D.detect_frame(m, pose(), CAM, origin=ORIGIN, project=pinhole_to_ground,
+                         max_off_nadir_deg=20)
+    assert len(det) == 0 and list(det.columns) == list(D.DETECTION_COLUMNS)
+    assert len(D.detect_frame(np.zeros((360, 640), bool), pose(), CAM, origin=ORIGIN,
+                              project=pinhole_to_ground)) == 0
+    assert len(D.detect_frame(m, pose(height_m=-1.0), CAM, origin=ORIGIN,
+                              project=pinhole_to_ground)) == 0
+
+
+def test_error_budget_matches_notes_monte_carlo():
+    b = D.ErrorBudget(gps_sigma_m=1.5, tilt_sigma_deg=1, yaw_sigma_deg=3, height_sigma_m=1,
+                      canopy_sigma_m=0, focal_rel_sigma=0, sync_sigma_s=0)
+    assert float(b.drms_m(height_m=10, off_nadir_rad=0.0)) == pytest.approx(2.14, abs=0.01)
+    th = math.atan(10.5 / 10)
+    assert float(b.drms_m(height_m=10, off_nadir_rad=th)) == pytest.approx(2.47, abs=0.03)
+
+
+def test_error_budget_monte_carlo_agrees():
+    rng = np.random.default_rng(3)
+    b = D.ErrorBudget(gps_sigma_m=1.0, tilt_sigma_deg=2, yaw_sigma_deg=3, height_sigma_m=1,
+                      canopy_sigma_m=0, focal_rel_sigma=0, sync_sigma_s=0)
+    u, v, H = 560.0, 180.0, 10.0
+    n0, e0, _ = pinhole_to_ground(CAM, u, v, height_m=H)
+    k = 4000
+    errs = np.empty((k, 2))
+    for i in range(k):
+        r, p, y = np.radians(rng.normal(0, [2, 2, 3]))
+        h = H + rng.normal(0, 1)
+        n, e, _ = pinhole_to_ground(CAM, u, v, roll_rad=r, pitch_rad=p, yaw_rad=y, height_m=h)
+        errs[i] = [n - n0 + rng.normal(0, 1), e - e0 + rng.normal(0, 1)]
+    mc = math.sqrt(np.mean(np.sum(errs**2, axis=1)))
+    th = math.atan(math.hypot(n0, e0) / H)
+    assert float(b.drms_m(height_m=H, off_nadir_rad=th)) == pytest.approx(mc, rel=0.08)
+
+
+def test_no_attitude_and_sync_increase_sigma():
+    b = D.ErrorBudget()
+    base = float(b.drms_m(height_m=10, off_nadir_rad=0.3))
+    assert float(b.drms_m(height_m=10, off_nadir_rad=0.3, attitude_known=False)) > base + 0.5
+    assert float(b.drms_m(height_m=10, off_nadir_rad=0.3, speed_m_s=10, rate_rad_s=1)) > base
+    assert D.gps_sigma_for_fix(6, 1.27) < 0.1 < D.gps_sigma_for_fix(3, 1.27)
+
+
+def test_cell_coverage_conserves_area():
+    m = blob_mask(100, 100, 40, 20)
+    g = D.GridSpec(cell_m=5.0)
+    cells = D.frame_cell_coverage(m, pose(north_m=2.5, east_m=1.0), CAM, g, step_px=8,
+                                  project=pinhole_to_ground)
+    gsd = 10.0 / 320.0
+    assert cells["observed_m2"].sum() == pytest.approx(640 * 360 * gsd**2, rel=1e-9)
+    assert cells["dry_m2"].sum() == pytest.approx(800 * gsd**2, rel=1e-9)
+    # dry area sits in the cell under the blob
+    top = cells.sort_values("dry_m2").iloc[-1]
+    n_blob, e_blob = 2.5 + (180 - 110) * gsd, 1.0 + (120 - 320) * gsd
+    i, j = g.cell_of(np.array([n_blob]), np.array([e_blob]))
+    assert (top.cell_i, top.cell_j) == (i[0], j[0])
+
+
+def test_severity_grid_average_over_looks_and_classes():
+    g = D.GridSpec(cell_m=5.0)
+    cam = PinholeCam(width=320, height=320, fx=320, fy=320, cx=160, cy=160)  # 10x10 m footprint
+    sick = np.zeros((320, 320), bool)
+    sick[:160, :160] = True  # NW quarter: north-west 5x5 m cell entirely dry
+    frames = [
+        D.frame_cell_coverage(sick, pose(frame_index=1), cam, g, project=pinhole_to_ground),
+        D.frame_cell_coverage(np.zeros_like(sick), pose(frame_index=2), cam, g,
+                              project=pinhole_to_ground),
+    ]
+    grid = D.severity_grid(pd.concat(frames), g, origin=ORIGIN)
+    assert len(grid) == 4
+    nw = grid[(grid.cell_i == 0) & (grid.cell_j == -1)].iloc[0]
+    assert nw.dry_frac == pytest.approx(0.5)  # dry in one of two looks
+    assert nw.n_looks == 2 and nw.severity == 3
+    assert (grid[(grid.cell_i != 0) | (grid.cell_j != -1)].severity == 0).all()
+    assert nw.observed_frac == pytest.approx(1.0)
+    # centre of that cell is 2.5 m north and 2.5 m west of the origin
+    assert nw.north_m == pytest.approx(2.5) and nw.east_m == pytest.approx(-2.5)
+
+
+def test_grid_rotation_and_ccw_corners():
+    g = D.GridSpec(cell_m=5.0, azimuth_rad=math.radians(30))
+    c = g.corners(np.array([0, 3]), np.array([0, -2]))
+    for ring in c:
+        x, y = ring[:, 1], ring[:, 0]  # east, north on a map
+        area2 = np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
+        assert area2 / 2 == pytest.approx(25.0)  # CCW positive
+    n, e = g.centres(np.array([3]), np.array([-2]))
+    i, j = g.cell_of(n, e)
+    assert (i[0], j[0]) == (3, -2)
+
+
+def test_track_azimuth_lawnmower():
+    az = math.radians(30)
+    legs = []
+    for k in range(4):
+        a = np.linspace(0, 50, 20) if k % 2 == 0 else np.linspace(50, 0, 20)
+        x = np.full(20, 10.0 * k)
+        legs.append(np.column_stack([a * math.cos(az) - x * math.sin(az),
+                                     a * math.sin(az) + x * math.cos(az)]))
+    t = np.vstack(legs)
+    assert math.degrees(D.track_azimuth_rad(t[:, 0], t[:, 1])) == pytest.approx(30, abs=3)
+
+
+def _dets(points, sigma, frames):
+    rows = []
+    for k, (n, e, f, s) in enumerate(zip(points[:, 0], points[:, 1], frames, sigma)):
+        rows.append(dict(frame_index=f, t_video_s=f / 30, t_log_s=f / 30 + 5, blob=1, area_px=20,
+                         area_m2=0.01 * (k + 1), dry_frac=0.1 + 0.01 * k, score=0.1 + 0.01 * k,
+                         u_px=0, v_px=0, bbox_u0_px=0, bbox_v0_px=0, bbox_u1_px=1, bbox_v1_px=1,
+                         north_m=n, east_m=e, lat_deg=0, lon_deg=0, off_nadir_rad=0.1,
+                         gsd_m=0.01, sigma_m=s, sharpness=1.0))
+    return pd.DataFrame(rows)
+
+
+def test_aggregate_two_plants_weighted():
+    rng = np.random.default_rng(0)
+    a = np.array([0.0, 0.0]) + rng.normal(0, 0.2, (6, 2))
+    b = np.array([12.0, 4.0]) + rng.normal(0, 0.2, (4, 2))
+    pts = np.vstack([a, b])
+    sig = np.full(len(pts), 0.5)
+    sig[0] = 0.1  # one precise look dominates plant A
+    d = _dets(pts, sig, frames=list(range(10)))
+    s = D.aggregate(d, origin=ORIGIN)
+    assert len(s) == 2
+    assert set(s.n_hits) == {6, 4}
+    sa = s[s.n_hits == 6].iloc[0]
+    w = 1 / sig[:6] ** 2
+    assert sa.north_m == pytest.approx(np.sum(w * a[:, 0]) / w.sum())
+    assert sa.status == "confirmed" and sa.n_frames == 6
+    assert sa.score_max == pytest.approx(0.15)
+    assert list(s.suspect_id) == [1, 2] and s.score_max.is_monotonic_decreasing
+    assert (s.sigma_m >= s.spread_m).all()
+
+
+def test_aggregate_respects_uncertainty_and_max_link():
+    pts = np.array([[0.0, 0.0], [1.0, 0.0], [30.0, 0.0], [31.0, 0.0]])
+    # precise pair 1 m apart: separate; vague pair 1 m apart: merged
+    d = _dets(pts, [0.05, 0.05, 1.0, 1.0], frames=[1, 2, 3, 4])
+    s = D.aggregate(d, origin=ORIGIN, options=D.ClusterOptions(min_link_m=0.2))
+    assert sorted(s.n_hits) == [1, 1, 2]
+    assert set(s[s.n_hits == 1].status) == {"tentative"}
+    # a chain of points 2 m apart with huge sigma is cut by max_link
+    chain = np.column_stack([np.arange(10) * 3.0, np.zeros(10)])
+    s2 = D.aggregate(_dets(chain, [5.0] * 10, list(range(10))), origin=ORIGIN)
+    assert len(s2) == 10
+
+
+def test_aggregate_empty():
+    s = D.aggregate(pd.DataFrame(columns=list(D.DETECTION_COLUMNS)), origin=ORIGIN)
+    assert len(s) == 0 and list(s.columns) == list(D.SUSPECT_COLUMNS)
