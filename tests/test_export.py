@@ -40,7 +40,7 @@ def check_rfc7946(path: Path) -> dict:
         assert f["type"] == "Feature" and "crs" not in f
         for k, v in f["properties"].items():
             assert not isinstance(v, (dict, list)), f"nested property {k}"
-        for lon, lat, *rest in _positions(f["geometry"]):
+        for lon, lat, *_rest in _positions(f["geometry"]):
             assert -180 <= lon <= 180 and -90 <= lat <= 90
             assert _decimals(lon) <= 7 and _decimals(lat) <= 7
         if f["geometry"]["type"] == "Polygon":
