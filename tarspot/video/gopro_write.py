@@ -705,7 +705,7 @@ class GoProWriter:
             k0, k1 = ch.first_frame, ch.first_frame + ch.n_frames
             t0 = float(k0 / fps)
             t1 = float(k1 / fps)
-            dur_ms = max(1, round(ch.n_frames / fps * 1000))
+            dur_ms = max(1, math.floor(ch.n_frames * 1000 / fps + Fraction(1, 2)))
             n_pay = max(1, math.ceil(dur_ms * 1000 / p_us))
             durations = [
                 round((j + 1) * p_us / 1000) - round(j * p_us / 1000) for j in range(n_pay)
