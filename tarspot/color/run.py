@@ -270,3 +270,126 @@ def _fmt(v: Any) -> Any:
     if isinstance(v, float):
         return "" if not math.isfinite(v) else f"{v:.6g}"
     return v
+
+
+# --- calibrate ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LabelSource:
+    """One labelled image: ``image`` (file or ``VIDEO@INDEX``) + ``mask`` PNG, or a LabelMe JSON."""
+
+    image: str | None = None
+    mask: str | None = None
+    labelme: str | None = None
+
+    def describe(self) -> str:
+        return self.labelme or f"{self.image} + {self.mask}"
+
+
+def load_labelled(
+    sources: Sequence[LabelSource],
+    *,
+    positive_labels: Sequence[str] | None = None,
+) -> Any:
+    """Read label sources into :class:`~tarspot.color.calibrate.LabelledPixels` (None if empty).
+
+    Raises a clear error for an unreadable image, a mask of another size, or a source without
+    positive pixels.
+    """
+    from tarspot.color.calibrate import LabelError, LabelledPixels
+    from tarspot.color.io import read_frame_or_image, read_label_mask, read_labelme
+
+    if not sources:
+        return None
+    items = []
+    names = []
+    for src in sources:
+        if src.labelme is not None:
+            kw = {"positive_labels": tuple(positive_labels)} if positive_labels else {}
+            lm = read_labelme(src.labelme, **kw)  # type: ignore[arg-type]
+            image, pos, valid = lm.image, lm.positive, lm.valid
+        else:
+            assert src.image is not None and src.mask is not None
+            image = read_frame_or_image(src.image)
+            pos = read_label_mask(src.mask, shape=image.shape[:2])
+            valid = None
+        if not pos.any():
+            raise LabelError(f"{src.describe()}: the labels contain no positive (dry-leaf) pixels")
+        items.append((image, pos, valid))
+        names.append(src.describe())
+    return LabelledPixels.from_images(items, names=names)
+
+
+@dataclass
+class CalibrateSummary:
+    fits: list[Any] = field(default_factory=list)
+    files: list[Path] = field(default_factory=list)
+
+
+def calibrate_files(
+    train: Sequence[LabelSource],
+    out_dir: str | Path,
+    *,
+    validate: Sequence[LabelSource] = (),
+    import_path: str | Path | None = None,
+    spaces: Sequence[str] = ("rgb", "hsv", "ycbcr", "lab"),
+    metric: str = "f1",
+    name: str = "calibrated",
+    positive_labels: Sequence[str] | None = None,
+    write_createmask: bool = False,
+    write: bool = True,
+    overwrite: bool = False,
+    progress: ProgressFn | None = None,
+) -> CalibrateSummary:
+    """Fit (or import) threshold sets, score them, write ``<out_dir>/<name>[_<space>].toml``.
+
+    With ``import_path`` (a ``createMask.m`` or ``.toml``) nothing is fitted: the imported sets
+    are scored on the labels (if any) and converted. Everything is read and fitted before the
+    first file is written; existing outputs need ``overwrite``.
+    """
+    from tarspot.color.calibrate import SpaceFit, calibrate, evaluate
+    from tarspot.color.thresholds import load_all, save_createmask, save_toml
+
+    if import_path is None and not train:
+        raise InputError("nothing to calibrate from: give labelled images (--pair / --labelme) or --import")
+    tr = load_labelled(train, positive_labels=positive_labels)
+    va = load_labelled(validate, positive_labels=positive_labels)
+    fits: list[SpaceFit] = []
+    if import_path is not None:
+        sets = list(load_all(import_path))
+        if len(sets) == 1 and name != "calibrated":
+            sets = [sets[0].with_name(name)]
+        for s in sets:
+            fits.append(
+                SpaceFit(
+                    set=s,
+                    train=evaluate(s, tr) if tr is not None else None,  # type: ignore[arg-type]
+                    validate=evaluate(s, va) if va is not None else None,
+                )
+            )
+    else:
+        prov = (
+            f"tarspot calibrate ({metric}) on "
+            + "; ".join(Path(s.describe()).name if s.labelme else s.describe() for s in train)
+        )
+        fits = list(
+            calibrate(tr, spaces=spaces, metric=metric, name=name, validate=va, provenance=prov,
+                      progress=progress)
+        )
+    out = Path(out_dir)
+    targets: list[tuple[Any, Path, str]] = []
+    for f in fits:
+        targets.append((f.set, out / f"{f.set.name}.toml", "toml"))
+        if write_createmask:
+            targets.append((f.set, out / f"createMask_{f.set.name}.m", "m"))
+    if write:
+        if not overwrite:
+            for _, p, _ in targets:
+                if p.exists():
+                    raise OutputExistsError(f"{p} exists (use --overwrite to replace it)")
+        for s, p, kind in targets:
+            if kind == "toml":
+                save_toml(s, p, overwrite=overwrite)
+            else:
+                save_createmask(s, p, overwrite=overwrite)
+    return CalibrateSummary(fits=fits, files=[p for _, p, _ in targets] if write else [])

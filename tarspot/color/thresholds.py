@@ -259,15 +259,33 @@ def from_dict(doc: dict[str, Any], *, source: str = "<dict>") -> ThresholdSet:
     )
 
 
-def dumps_toml(ts: ThresholdSet) -> str:
-    """TOML text of a set, with a comment line giving the schema and units."""
-    import tomli_w
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)  # JSON string escapes are valid TOML
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
-    head = (
-        "# tarspot threshold set (schema: thresholds/README.md). Inclusive bounds in MATLAB units\n"
-        f"# for a uint8 image; channels of {ts.space}: {', '.join(ts.channels)}.\n"
-    )
-    return head + tomli_w.dumps(ts.to_dict())
+
+def dumps_toml(ts: ThresholdSet) -> str:
+    """TOML text of a set (schema ``thresholds/README.md``); :func:`parse_toml` reads it back."""
+    d = ts.to_dict()
+    lines = [
+        "# tarspot threshold set (schema: thresholds/README.md). Inclusive bounds in MATLAB units",
+        f"# for a uint8 image; channels of {ts.space}: {', '.join(ts.channels)}.",
+    ]
+    for k, v in d.items():
+        if k != "bounds":
+            lines.append(f"{k} = {_toml_value(v)}")
+    lines += ["", "[bounds]"]
+    lines += [f"{ch} = {_toml_value(b)}" for ch, b in d["bounds"].items()]
+    return "\n".join(lines) + "\n"
 
 
 def save_toml(ts: ThresholdSet, path: str | os.PathLike[str], *, overwrite: bool = False) -> Path:
