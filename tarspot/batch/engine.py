@@ -1,0 +1,316 @@
+"""Running a batch on a Dask client: submit one task per flight, a reduce per field, then the index.
+
+The same code path serves a LocalCluster and a remote scheduler: :func:`run_batch` only talks to a
+``distributed.Client``. Tasks read inputs and write outputs by path, so on a cluster the manifest's
+paths and ``out_dir`` must be on storage every worker (and this client) sees under the same path.
+
+Keys are deterministic (``tarspot-flight-<id>-<fingerprint>``), so resubmitting within a session
+reuses a running task instead of duplicating it; tasks are submitted with ``pure=False`` semantics
+(an explicit key, never a hash of the arguments).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import logging
+import threading
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tarspot.batch import segments as seg
+from tarspot.batch.cluster import ClusterInfo
+from tarspot.batch.manifest import FlightSpec, Manifest
+from tarspot.batch.reduce import (
+    BatchOutputs,
+    FieldOutcome,
+    field_dir_name,
+    reduce_field,
+    write_batch_outputs,
+)
+from tarspot.batch.tasks import PROGRESS_TOPIC, FlightOutcome, is_complete, run_flight
+from tarspot.errors import OutputExistsError
+from tarspot.progress import ProgressFn
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class BatchStatus:
+    """Live counts for a progress display (updated from worker events and finished tasks)."""
+
+    flights_total: int
+    flights_done: int = 0
+    flights_failed: int = 0
+    flights_skipped: int = 0
+    frames_done: float = 0.0
+    frames_total: float = 0.0
+    running: dict[str, tuple[float, float | None]] = field(default_factory=dict)
+
+    @property
+    def flights_finished(self) -> int:
+        return self.flights_done + self.flights_failed + self.flights_skipped
+
+    def line(self) -> str:
+        fr = f"frames {self.frames_done:.0f}"
+        if self.frames_total:
+            fr += f"/{self.frames_total:.0f}"
+        extra = f", {self.flights_failed} failed" if self.flights_failed else ""
+        extra += f", {self.flights_skipped} up to date" if self.flights_skipped else ""
+        return f"flights {self.flights_finished}/{self.flights_total}{extra}; {fr}"
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Everything a batch produced.
+
+    Attributes
+    ----------
+    flights : tuple of FlightOutcome
+        One per manifest flight, in manifest order.
+    fields : tuple of FieldOutcome
+        One per field, in order of first appearance.
+    outputs : BatchOutputs
+        Batch-level files.
+    cluster : ClusterInfo or None
+        What the batch ran on.
+    elapsed_s : float
+        Wall time.
+    """
+
+    flights: tuple[FlightOutcome, ...]
+    fields: tuple[FieldOutcome, ...]
+    outputs: BatchOutputs
+    cluster: ClusterInfo | None
+    elapsed_s: float
+
+    @property
+    def failed(self) -> tuple[FlightOutcome, ...]:
+        return tuple(o for o in self.flights if not o.ok)
+
+    def summary(self) -> dict[str, Any]:
+        """A JSON-able summary (what ``tarspot batch --json`` prints)."""
+        return {
+            "out_dir": str(self.outputs.out_dir),
+            "flights": len(self.flights),
+            "done": sum(o.status == "done" for o in self.flights),
+            "skipped": sum(o.status == "skipped" for o in self.flights),
+            "failed": len(self.failed),
+            "failures": [{"flight_id": o.flight_id, "source": o.source, "error": o.error}
+                         for o in self.failed],
+            "fields": [{"field": f.field, "status": f.status, "error": f.error,
+                        "season": list(f.season)} for f in self.fields],
+            "report": str(self.outputs.report_html),
+            "elapsed_s": round(self.elapsed_s, 2),
+            "cluster": None if self.cluster is None else {
+                "address": self.cluster.address, "local": self.cluster.local,
+                "workers": self.cluster.n_workers, "dashboard": self.cluster.dashboard},
+        }
+
+
+BATCH_MARK = "batch.json"
+
+
+def _check_out_dir(out_dir: Path, *, overwrite: bool) -> None:
+    """A batch folder is reused (rerun = resume); a foreign non-empty folder needs --overwrite."""
+    if not out_dir.exists():
+        return
+    if not out_dir.is_dir():
+        raise OutputExistsError(f"{out_dir} exists and is not a folder")
+    entries = [p for p in out_dir.iterdir() if not p.name.startswith(".")]
+    ours = (out_dir / BATCH_MARK).is_file() or (out_dir / "flights").is_dir()
+    if entries and not ours and not overwrite:
+        raise OutputExistsError(
+            f"{out_dir} exists and is not a tarspot batch folder (use --overwrite to write into it)"
+        )
+
+
+def flight_key(spec: FlightSpec, fingerprint: str, suffix: str = "") -> str:
+    return f"tarspot-flight-{spec.flight_id}-{fingerprint[:12]}{suffix}"
+
+
+def run_batch(
+    manifest: Manifest,
+    out_dir: str | Path,
+    *,
+    client: Any,
+    cluster: ClusterInfo | None = None,
+    overwrite: bool = False,
+    split_s: float | None = None,
+    progress: ProgressFn | None = None,
+    on_status: Callable[[BatchStatus], None] | None = None,
+    on_flight: Callable[[FlightOutcome], None] | None = None,
+    flight_fn: Callable[..., FlightOutcome] = run_flight,
+) -> BatchResult:
+    """Analyze every flight of ``manifest`` on ``client``, reduce per field, write the batch index.
+
+    Parameters
+    ----------
+    manifest : Manifest
+        Flights to run (:func:`tarspot.batch.read_manifest`).
+    out_dir : path
+        Batch folder: ``flights/<id>/`` (analyze outputs + ``flight.json``), ``fields/<field>/``,
+        and the batch-level files. A rerun into the same folder skips complete flights and lets
+        analyze resume partial ones from their checkpoints.
+    client : distributed.Client
+        Where to run (:func:`tarspot.batch.open_client`).
+    overwrite : bool
+        Recompute every flight even when complete; allow writing into a non-batch folder.
+    split_s : float, optional
+        Split each video longer than ``1.5 × split_s`` into segments of about ``split_s`` seconds,
+        analyzed as separate tasks and merged in order (needs ``AnalyzeOptions.time_range_s``).
+    progress : callable, optional
+        ``progress(frames_done, frames_total, "frames")`` across all workers.
+    on_status, on_flight : callable, optional
+        Called with the live :class:`BatchStatus` (throttled by the caller) and with each flight's
+        outcome as it finishes.
+    flight_fn : callable
+        The per-flight task (default :func:`tarspot.batch.tasks.run_flight`; tests substitute a
+        trivial one with the same signature).
+    """
+    from distributed import as_completed
+
+    t0 = time.monotonic()
+    out = Path(out_dir).resolve()
+    _check_out_dir(out, overwrite=overwrite)
+    (out / "flights").mkdir(parents=True, exist_ok=True)
+    token = uuid.uuid4().hex[:12]
+    status = BatchStatus(flights_total=len(manifest.flights))
+    lock = threading.RLock()
+
+    def notify() -> None:
+        if progress is not None:
+            progress(status.frames_done, status.frames_total or None, "frames")
+        if on_status is not None:
+            on_status(status)
+
+    per_task: dict[str, tuple[float, float | None]] = {}
+
+    def on_event(event: Any) -> None:
+        _, msg = event if isinstance(event, tuple) and len(event) == 2 else (None, event)
+        if not isinstance(msg, dict) or msg.get("token") != token:
+            return
+        with lock:
+            if msg.get("unit") == "frames":
+                per_task[str(msg.get("task"))] = (float(msg.get("done") or 0.0),
+                                                  msg.get("total"))
+                status.frames_done = sum(d for d, _ in per_task.values())
+                status.frames_total = sum(t for _, t in per_task.values() if t)
+            notify()
+
+    subscribed = False
+    try:
+        client.subscribe_topic(PROGRESS_TOPIC, on_event)
+        subscribed = True
+    except Exception:  # an old scheduler without events: counts of flights still work
+        log.debug("cannot subscribe to progress events", exc_info=True)
+
+    outcomes: dict[str, FlightOutcome] = {}
+    flight_futures: dict[str, Any] = {}
+    try:
+        for spec in manifest.flights:
+            fdir = out / "flights" / spec.flight_id
+            fp = spec.fingerprint()
+            rec = None if overwrite else is_complete(fdir, fp)
+            if rec is not None:
+                outcomes[spec.flight_id] = FlightOutcome(
+                    flight_id=spec.flight_id, field=spec.field, date=spec.date,
+                    status="skipped", out_dir=str(fdir), summary=rec.get("summary"),
+                    source=spec.source, worker=rec.get("worker"))
+                continue
+            plan = seg.plan_for(spec, split_s) if split_s else None
+            if plan:
+                flight_futures[spec.flight_id] = seg.submit_split(
+                    client, spec, str(fdir), plan, token=token, force=overwrite,
+                    key=flight_key(spec, fp))
+            else:
+                key = flight_key(spec, fp)
+                flight_futures[spec.flight_id] = client.submit(
+                    flight_fn, spec, str(fdir), token=token, task_key=key, force=overwrite,
+                    key=key, pure=False)
+        with lock:
+            for o in outcomes.values():
+                status.flights_skipped += 1
+                if on_flight:
+                    on_flight(o)
+            notify()
+        # One reduce per field, submitted now with the flight futures as dependencies, so a field
+        # is merged as soon as its own flights are done.
+        field_futures: dict[str, Any] = {}
+        fields = manifest.fields()
+        for name, specs in fields.items():
+            deps = [flight_futures.get(s.flight_id, outcomes.get(s.flight_id)) for s in specs]
+            key = "tarspot-field-" + field_dir_name(name) + "-" + token
+            field_futures[name] = client.submit(
+                _reduce_task, name, deps, str(out / "fields" / field_dir_name(name)),
+                force=overwrite, key=key, pure=False)
+        by_future = {f.key: fid for fid, f in flight_futures.items()}
+        for fut in as_completed(list(flight_futures.values())):
+            fid = by_future[fut.key]
+            try:
+                o = fut.result()
+            except Exception as e:  # the task itself crashed (e.g. KilledWorker after retries)
+                spec = next(s for s in manifest.flights if s.flight_id == fid)
+                o = FlightOutcome(flight_id=fid, field=spec.field, date=spec.date,
+                                  status="failed", out_dir=str(out / "flights" / fid),
+                                  error=f"task failed on the cluster: {type(e).__name__}: {e}",
+                                  error_type=type(e).__name__, source=spec.source)
+            outcomes[fid] = o
+            with lock:
+                if o.status == "failed":
+                    status.flights_failed += 1
+                elif o.status == "skipped":
+                    status.flights_skipped += 1
+                else:
+                    status.flights_done += 1
+                if o.ok:
+                    # a finished flight counts all its frames even if the last event was dropped
+                    for k in [k for k in per_task if k.startswith(flight_key_prefix(o))]:
+                        d, t = per_task[k]
+                        per_task[k] = (t or d, t)
+                    status.frames_done = sum(d for d, _ in per_task.values())
+                if on_flight:
+                    on_flight(o)
+                notify()
+        field_outcomes = []
+        for name, fut in field_futures.items():
+            try:
+                field_outcomes.append(fut.result())
+            except Exception as e:
+                field_outcomes.append(FieldOutcome(
+                    field=name, status="failed", out_dir=str(out / "fields" / field_dir_name(name)),
+                    error=f"reduce task failed on the cluster: {type(e).__name__}: {e}"))
+    finally:
+        if subscribed:
+            try:
+                client.unsubscribe_topic(PROGRESS_TOPIC)
+            except Exception:
+                log.debug("unsubscribe failed", exc_info=True)
+    flights_in_order = tuple(outcomes[s.flight_id] for s in manifest.flights)
+    elapsed = time.monotonic() - t0
+    meta = {
+        "manifest": str(manifest.path),
+        "out_dir": str(out),
+        "cluster": cluster.address if cluster else None,
+        "workers": cluster.n_workers if cluster else None,
+        "dashboard": cluster.dashboard if cluster else None,
+        "split_s": split_s,
+        "finished_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
+        "elapsed_s": round(elapsed, 2),
+    }
+    outputs = write_batch_outputs(out, flights_in_order, field_outcomes, meta=meta)
+    return BatchResult(flights=flights_in_order, fields=tuple(field_outcomes), outputs=outputs,
+                       cluster=cluster, elapsed_s=time.monotonic() - t0)
+
+
+def flight_key_prefix(o: FlightOutcome) -> str:
+    return f"tarspot-flight-{o.flight_id}-"
+
+
+def _reduce_task(field: str, deps: Sequence[FlightOutcome], field_dir: str, *,
+                 force: bool) -> FieldOutcome:
+    """Dask wrapper: the dependencies arrive resolved as FlightOutcome values."""
+    return reduce_field(field, list(deps), field_dir, force=force)

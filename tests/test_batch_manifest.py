@@ -1,0 +1,151 @@
+"""Batch manifests: CSV and TOML, chapters, typed per-flight options, errors that name the row/key."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from tarspot.batch.manifest import read_manifest, resolve_option_name
+from tarspot.batch.segments import plan_segments
+from tarspot.errors import InputError
+
+
+@dataclass(frozen=True)
+class Opts:
+    """Stands in for AnalyzeOptions: the manifest only needs its fields and types."""
+
+    camera: str = "hero8-linear"
+    space: str = "lab"
+    time_offset_s: float | None = None
+    every_s: float | None = None
+    max_blur: float = 0.5
+    keyframes_only: bool = False
+    thresholds: Path | None = None
+    cell_m: float = 5.0
+    out_dir: Path | None = None
+
+
+def _files(tmp: Path, *names: str) -> None:
+    for n in names:
+        (tmp / n).parent.mkdir(parents=True, exist_ok=True)
+        (tmp / n).write_bytes(b"x")
+
+
+def test_csv_manifest_paths_chapters_options(tmp_path: Path) -> None:
+    _files(tmp_path, "v/GX010001.MP4", "v/GX020001.MP4", "a.bin", "b.MP4", "b.ulg", "t.toml")
+    m = tmp_path / "m.csv"
+    m.write_text(
+        "# a comment line\n"
+        "id,video,log,field,date,camera,time-offset,every,keyframes_only,thresholds\n"
+        "n1,v/GX010001.MP4;v/GX020001.MP4,a.bin,north,2026-06-12,hero8-wide,0.5,,yes,t.toml\n"
+        "\n"
+        ",b.MP4,b.ulg,south,2026-06-13,,,,no,\n",
+        encoding="utf-8",
+    )
+    man = read_manifest(m, options_cls=Opts)
+    a, b = man.flights
+    assert a.flight_id == "n1"
+    assert a.videos == (tmp_path / "v/GX010001.MP4", tmp_path / "v/GX020001.MP4")
+    assert a.log == tmp_path / "a.bin" and a.log.is_absolute()
+    assert (a.field, a.date) == ("north", "2026-06-12")
+    assert a.option_dict() == {"camera": "hero8-wide", "time_offset_s": 0.5,
+                               "keyframes_only": True, "thresholds": tmp_path / "t.toml"}
+    # derived id, empty cells are defaults
+    assert b.flight_id == "south-2026-06-13-b"
+    assert b.option_dict() == {"keyframes_only": False}
+    assert b.video == tmp_path / "b.MP4"
+    assert [s.flight_id for s in man.fields()["south"]] == ["south-2026-06-13-b"]
+    assert a.source == "m.csv line 3"
+
+
+def test_toml_manifest_with_defaults(tmp_path: Path) -> None:
+    _files(tmp_path, "a.mp4", "a.bin", "c1.mp4", "c2.mp4", "c.ulg")
+    m = tmp_path / "m.toml"
+    m.write_text(
+        '[defaults]\nspace = "hsv"\nfield = "home"\n\n'
+        '[[flight]]\nvideo = "a.mp4"\nlog = "a.bin"\ndate = 2026-07-01\nevery_s = 0.5\n\n'
+        '[[flight]]\nid = "c"\nvideo = ["c1.mp4", "c2.mp4"]\nlog = "c.ulg"\nfield = "far"\n'
+        'space = "lab"\n',
+        encoding="utf-8",
+    )
+    man = read_manifest(m, options_cls=Opts, defaults={"max_blur": "0.7"})
+    a, c = man.flights
+    assert (a.field, a.date, a.flight_id) == ("home", "2026-07-01", "home-2026-07-01-a")
+    assert a.option_dict() == {"space": "hsv", "every_s": 0.5, "max_blur": 0.7}
+    assert c.field == "far" and c.date is None
+    assert c.videos == (tmp_path / "c1.mp4", tmp_path / "c2.mp4")
+    assert c.option_dict()["space"] == "lab"
+    # fingerprints change with options and with the inputs' content
+    fp = a.fingerprint()
+    (tmp_path / "a.bin").write_bytes(b"longer content")
+    assert a.fingerprint() != fp
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("video,log,colour\nv.mp4,l.bin,red\n", "m.csv line 2: unknown column/key 'colour'"),
+        ("video,log,every_s\nv.mp4,l.bin,fast\n", "m.csv line 2: every_s"),
+        ("video,log,keyframes_only\nv.mp4,l.bin,maybe\n", "expected true/false"),
+        ("video,log,date\nv.mp4,l.bin,12/06/2026\n", "line 2: date '12/06/2026' is not YYYY-MM-DD"),
+        ("video,field\nv.mp4,x\n", "m.csv line 2: missing 'log'"),
+        ("id,video,log\na,v.mp4,l.bin\na,v.mp4,l.bin\n", "line 3: flight id 'a' is already used by"),
+        ("id,video,log\na b/c,v.mp4,l.bin\n", "line 2: id 'a b/c' must be"),
+        ("video,log,out_dir\nv.mp4,l.bin,x\n", "set by tarspot batch"),
+        ("video,log\n", "lists no flights"),
+    ],
+)
+def test_csv_errors_name_the_line(tmp_path: Path, text: str, needle: str) -> None:
+    m = tmp_path / "m.csv"
+    m.write_text(text, encoding="utf-8")
+    with pytest.raises(InputError) as e:
+        read_manifest(m, options_cls=Opts)
+    assert needle in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ('[[flight]]\nvideo = "v"\nlog = "l"\nspeed = 3\n', "[[flight]] #1: unknown column/key 'speed'"),
+        ('[[flight]]\nvideo = "v"\nlog = "l"\n[[flight]]\nvideo = "w"\ncamera = 1\n',
+         "[[flight]] #2: missing 'log'"),
+        ('[[flight]]\nvideo = "v"\nlog = "l"\nmax_blur = "x"\n', "#1: max_blur"),
+        ('[defaults]\nlog = "l"\n[[flight]]\nvideo = "v"\n', "[defaults]: log must be given per"),
+        ('[[flight]\nvideo = 1\n', "not valid TOML"),
+        ('flights_list = 1\n', "unknown top-level key"),
+    ],
+)
+def test_toml_errors_name_the_table(tmp_path: Path, text: str, needle: str) -> None:
+    m = tmp_path / "m.toml"
+    m.write_text(text, encoding="utf-8")
+    with pytest.raises(InputError) as e:
+        read_manifest(m, options_cls=Opts)
+    assert needle in str(e.value)
+
+
+def test_missing_files_are_reported_per_flight_not_fatal(tmp_path: Path) -> None:
+    (tmp_path / "m.csv").write_text("video,log\nnope.mp4,nope.bin\n", encoding="utf-8")
+    (spec,) = read_manifest(tmp_path / "m.csv", options_cls=Opts).flights
+    missing = spec.missing_inputs()
+    assert len(missing) == 2 and "nope.mp4: no such file" in missing[0]
+
+
+def test_option_name_matching() -> None:
+    names = ["time_offset_s", "every_s", "max_blur", "canopy_height_m"]
+    assert resolve_option_name("Time-Offset", names) == "time_offset_s"
+    assert resolve_option_name("canopy_height", names) == "canopy_height_m"
+    assert resolve_option_name("max_blur", names) == "max_blur"
+    assert resolve_option_name("blur", names) is None
+
+
+def test_segment_plan_covers_the_video_in_order() -> None:
+    plan = plan_segments(600.0, 120.0)
+    assert len(plan) == 5
+    assert plan[0][0] == 0.0 and plan[-1][1] == float("inf")
+    assert all(a[1] == b[0] for a, b in zip(plan, plan[1:]))
+    assert plan_segments(150.0, 120.0) == [(0.0, float("inf"))]  # < 1.5x: not worth a split
+    assert len(plan_segments(185.0, 120.0)) == 2
+    assert plan_segments(float("nan"), 60.0) == [(0.0, float("inf"))]
