@@ -647,7 +647,6 @@ class GoProWriter:
             klv_string(b"EISE", "N"),
             klv_string(b"EISA", "N/A"),
             klv_values(b"SROT", "f", [self.readout_s * 1000.0]),
-            klv_values(b"RATE", "f", [float(self.fps)]),
         )
         return [
             mp4box.box(b"FIRM", self.firmware.encode("ascii", "replace")),
