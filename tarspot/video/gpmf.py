@@ -395,6 +395,15 @@ class Telemetry:
     bad_payloads: int = 0
     warnings: tuple[str, ...] = ()
 
+    @classmethod
+    def from_frames(cls, **kwargs: Any) -> Telemetry:
+        """A Telemetry from some DataFrames (missing streams empty); for tests and adapters."""
+        frames = {name: kwargs.pop(name, None) for name in _COLS}
+        filled = {
+            k: (_empty(k) if v is None else v.reset_index(drop=True)) for k, v in frames.items()
+        }
+        return cls(**filled, **kwargs)
+
     @property
     def gps_lock_fraction(self) -> float | None:
         """Fraction of GPS samples with a 2D/3D fix (None without GPS)."""
