@@ -1,0 +1,3 @@
+# This message communicates ROS Time.
+int32 sec
+uint32 nanosec
