@@ -91,7 +91,7 @@ def _field_token(outcomes: Sequence[FlightOutcome]) -> str:
     parts = []
     for o in sorted(outcomes, key=lambda o: o.flight_id):
         rec = read_record(o.out_dir) if o.ok else None
-        parts.append([o.flight_id, o.status, flight_date(o),
+        parts.append([o.flight_id, o.ok, flight_date(o),
                       (rec or {}).get("fingerprint"), (rec or {}).get("finished_utc")])
     return hashlib.sha256(json.dumps(parts, default=str).encode()).hexdigest()
 
