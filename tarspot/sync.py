@@ -1250,3 +1250,114 @@ def select_frames(
                 k0 = i
         return ft[np.asarray(keep)]
     return ft[idx]
+
+
+# ============================================================================ plot
+def _nice_ticks(lo: float, hi: float, n: int = 5) -> FloatArray:
+    if not (np.isfinite(lo) and np.isfinite(hi)) or hi <= lo:
+        return np.array([lo])
+    raw = (hi - lo) / n
+    mag = 10 ** math.floor(math.log10(raw))
+    step = min((m * mag for m in (1, 2, 5, 10) if m * mag >= raw), default=raw)
+    return np.arange(math.ceil(lo / step) * step, hi + step * 1e-9, step)
+
+
+def _panel(
+    img: np.ndarray,
+    rect: tuple[int, int, int, int],
+    series: list[tuple[FloatArray, FloatArray, tuple[int, int, int]]],
+    *,
+    title: str,
+    xlabel: str,
+    vline: float | None = None,
+    xlim: tuple[float, float] | None = None,
+) -> None:
+    import cv2
+
+    x0, y0, w, h = rect
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    cv2.putText(img, title, (x0, y0 - 8), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.rectangle(img, (x0, y0), (x0 + w, y0 + h), (0, 0, 0), 1)
+    xs = [s[0][np.isfinite(s[1])] for s in series if len(s[0])]
+    ys = [s[1][np.isfinite(s[1])] for s in series if len(s[0])]
+    if not xs or not any(len(x) for x in xs):
+        cv2.putText(img, "no data", (x0 + 10, y0 + h // 2), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        return
+    if xlim is None:
+        xlo = min(float(x.min()) for x in xs if len(x))
+        xhi = max(float(x.max()) for x in xs if len(x))
+    else:
+        xlo, xhi = xlim
+    inx = [(x >= xlo) & (x <= xhi) for x in xs]
+    yv = np.concatenate([y[m] for y, m in zip(ys, inx)]) if inx else np.zeros(0)
+    ylo, yhi = (float(yv.min()), float(yv.max())) if len(yv) else (0.0, 1.0)
+    if yhi <= ylo:
+        ylo, yhi = ylo - 0.5, yhi + 0.5
+    pad = 0.05 * (yhi - ylo)
+    ylo, yhi = ylo - pad, yhi + pad
+    if xhi <= xlo:
+        xlo, xhi = xlo - 0.5, xhi + 0.5
+
+    def px(x: FloatArray, y: FloatArray) -> np.ndarray:
+        u = x0 + (x - xlo) / (xhi - xlo) * w
+        v = y0 + h - (y - ylo) / (yhi - ylo) * h
+        return np.stack([u, v], axis=1).round().astype(np.int32)
+
+    for t in _nice_ticks(xlo, xhi):
+        u = int(round(x0 + (t - xlo) / (xhi - xlo) * w))
+        cv2.line(img, (u, y0 + h), (u, y0 + h + 4), (0, 0, 0), 1)
+        cv2.putText(img, f"{t:.6g}", (u - 18, y0 + h + 18), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    for t in _nice_ticks(ylo, yhi, 4):
+        v = int(round(y0 + h - (t - ylo) / (yhi - ylo) * h))
+        cv2.line(img, (x0 - 4, v), (x0, v), (0, 0, 0), 1)
+        cv2.line(img, (x0, v), (x0 + w, v), (225, 225, 225), 1)
+        cv2.putText(img, f"{t:.3g}", (x0 - 48, v + 4), font, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, xlabel, (x0 + w // 2 - 40, y0 + h + 34), font, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    if vline is not None and xlo <= vline <= xhi:
+        u = int(round(x0 + (vline - xlo) / (xhi - xlo) * w))
+        cv2.line(img, (u, y0), (u, y0 + h), (200, 0, 0), 1)
+    for x, y, color in series:
+        ok = np.isfinite(y) & (x >= xlo) & (x <= xhi)
+        if ok.sum() >= 2:
+            cv2.polylines(img, [px(x[ok], y[ok])], False, color, 1, cv2.LINE_AA)
+
+
+def sync_plot(alignment: Alignment, *, width: int = 1200, height: int = 900) -> np.ndarray:
+    """An RGB image (H, W, 3) uint8 showing the search curve and the aligned signals.
+
+    Top: the coarse search score against the lag (full range, and +-1 s around the peak).
+    Bottom: per axis, the log signal (blue) and the video signal mapped to the log clock
+    (orange) over the 10 s of strongest motion. Lines that lie on top of each other mean the
+    sync is right.
+    """
+    import cv2
+
+    img = np.full((height, width, 3), 255, np.uint8)
+    d = alignment.diagnostics or Diagnostics()
+    head = (
+        f"{alignment.method}: offset {alignment.b:+.4f} s, drift {alignment.drift_ppm:+.1f} ppm, "
+        f"residual {alignment.residual_s * 1e3:.2f} ms, confidence {alignment.confidence:.2f}"
+    )
+    cv2.putText(img, head, (20, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    blue, orange = (31, 119, 180), (255, 127, 14)
+    lm, top, gap = 70, 80, 70
+    ph = int((height - top - 40) * 0.3)
+    pw = (width - lm - 40 - 60) // 2
+    peak = d.peak_lag_s
+    _panel(img, (lm, top, pw, ph), [(d.lags_s, d.score, blue)], title=d.score_label + " vs lag",
+           xlabel="lag t_log - t_video (s)", vline=peak)  # fmt: skip
+    zoom = (peak - 1.0, peak + 1.0) if np.isfinite(peak) else None
+    _panel(img, (lm + pw + 60, top, pw, ph), [(d.lags_s, d.score, blue)], title="around the peak",
+           xlabel="lag (s)", vline=peak, xlim=zoom)  # fmt: skip
+    n_ax = d.log_signal.shape[1] if d.log_signal.ndim == 2 and d.log_signal.size else 1
+    y = top + ph + gap
+    rh = max(40, (height - y - 45 - (n_ax - 1) * 50) // n_ax)
+    for k in range(n_ax):
+        label = d.labels[k] if k < len(d.labels) else f"axis {k}"
+        ls = d.log_signal[:, k] if d.log_signal.size else np.zeros(0)
+        vs = d.video_signal[:, k] if d.video_signal.size else np.zeros(0)
+        _panel(img, (lm, y, width - lm - 40, rh), [(d.t_log_s, ls, blue), (d.t_log_s, vs, orange)],
+               title=f"{label} ({d.signal_label}): log (blue), video aligned (orange)",
+               xlabel="log time (s)" if k == n_ax - 1 else "")  # fmt: skip
+        y += rh + 50
+    return img

@@ -399,7 +399,7 @@ class Telemetry:
     def from_frames(cls, **kwargs: Any) -> Telemetry:
         """A Telemetry from some DataFrames (missing streams empty); for tests and adapters."""
         frames = {name: kwargs.pop(name, None) for name in _COLS}
-        filled = {
+        filled: dict[str, Any] = {
             k: (_empty(k) if v is None else v.reset_index(drop=True)) for k, v in frames.items()
         }
         return cls(**filled, **kwargs)

@@ -92,17 +92,17 @@ def describe_video(path: str | Path) -> dict[str, Any]:
                 "name": s.name,
             }
         gps: dict[str, Any] = {"lock_fraction": _r(tel.gps_lock_fraction, 4)}
-        span = tel.utc_span()
-        if span is not None:
-            g = tel.gpsu[tel.gpsu["fix"] >= 2]
+        g = tel.gpsu[tel.gpsu["fix"] >= 2] if len(tel.gpsu) else tel.gpsu
+        if len(g):
             d = (g["utc_s"] - g["t_s"]).to_numpy()
             if len(d) >= 3:
-                d = d[1:]  # first payload stale on real cameras
+                d = d[1:]  # the first payload's GPSU is stale on real cameras
+            off = float(np.median(d))
             gps.update(
-                utc_start=_iso(span[0]),
-                utc_end=_iso(span[1]),
-                utc_minus_video_s=_r(float(np.median(d)), 3),
+                utc_start=_iso(v.start_s + off),
+                utc_end=_iso(v.duration_s + off),
                 locked_gpsu=int(len(g)),
+                gpsu_payloads=int(len(tel.gpsu)),
             )
         out["gps"] = gps
         warnings.extend(tel.warnings)
