@@ -140,13 +140,14 @@ def polygons_geojson(
     for ring, rec in zip(rings_lonlat, props.to_dict("records")):
         if len(ring) < 3:
             continue
-        feats.append(feature(polygon(ring, decimals=decimals), rec, fid=rec[id_col] if id_col else None))
+        props = {str(k): v for k, v in rec.items()}
+        feats.append(feature(polygon(ring, decimals=decimals), props, fid=props[id_col] if id_col else None))
     return write_geojson(path, feats, overwrite=overwrite, name=name)
 
 
 def track_geojson(
-    lon: Sequence[float],
-    lat: Sequence[float],
+    lon: Sequence[float] | np.ndarray,
+    lat: Sequence[float] | np.ndarray,
     path: str | Path,
     *,
     properties: Mapping[str, Any] | None = None,
