@@ -159,7 +159,7 @@ def render_index(
     season = [r for f in fields for r in f.season]
     cols = ["field", "date", "flights", "failed_flights", "cells", "infected_area_m2",
             "infected_frac", "dry_leaf_area_m2", "cells_sev0", "cells_sev1", "cells_sev2",
-            "cells_sev3", "suspects", "suspects_confirmed", "usable_frac_min", "iae_xy_m_s_max",
+            "cells_sev3", "suspects", "suspects_confirmed", "usable_frac_min", "iae_m_s_max",
             "quality"]
     out.append(_table(season, cols, left=("field", "date", "quality")))
     failed_fields = [f for f in fields if f.status == "failed"]

@@ -363,17 +363,33 @@ def _num(d: dict[str, Any], *keys: str) -> float | None:
 
 
 def quality_headline(quality: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Worst-case flight-quality figures over a date's flights (the season table's headline)."""
-    usable = [_num(q, "usable_frac", "frames.usable_frac", "frames_usable_frac") for q in quality]
-    iae = [_num(q, "iae_xy_m_s", "tracking.iae_xy_m_s", "iae.xy_m_s") for q in quality]
-    blur = [_num(q, "blur.median_ratio", "blur_median_ratio") for q in quality]
-    headline = [_str(q.get("headline")) for q in quality if isinstance(q, dict)]
+    """Worst-case flight-quality figures over a date's flights (the season table's headline).
+
+    Reads each flight's ``quality.json`` (``quality.usable_frac``, ``quality.tracking[].iae_m_s``,
+    ``quality.blur.ratio_median``, ``summary.quality_headline``); a flight without them counts as
+    unknown, not as good.
+    """
+    usable: list[float | None] = []
+    iae: list[float | None] = []
+    blur: list[float | None] = []
+    headline: list[str] = []
+    for q in quality:
+        inner = q.get("quality")
+        fq: dict[str, Any] = inner if isinstance(inner, dict) else q
+        usable.append(_num(fq, "usable_frac"))
+        axes = fq.get("tracking") or []
+        vals = [v for v in (_num(a, "iae_m_s") for a in axes if isinstance(a, dict)) if v is not None]
+        iae.append(max(vals) if vals else None)
+        blur.append(_num(fq, "blur.ratio_median"))
+        summ = q.get("summary")
+        s: dict[str, Any] = summ if isinstance(summ, dict) else {}
+        headline.append(_str(s.get("quality_headline") or q.get("headline")))
     u = [x for x in usable if x is not None]
     i = [x for x in iae if x is not None]
     b = [x for x in blur if x is not None]
     return {
         "usable_frac_min": round(min(u), 3) if u else None,
-        "iae_xy_m_s_max": round(max(i), 3) if i else None,
+        "iae_m_s_max": round(max(i), 3) if i else None,
         "blur_ratio_median_min": round(min(b), 3) if b else None,
         "quality": " | ".join(h for h in headline if h) or None,
     }

@@ -76,6 +76,7 @@ def read_grid_cells(path: Path) -> tuple[pd.DataFrame, float, float]:
     if not isinstance(feats, list):
         raise FormatError(f"{path}: not a GeoJSON FeatureCollection")
     rows = []
+    declared: list[tuple[float, float]] = []
     for f in feats:
         geom = (f or {}).get("geometry") or {}
         if geom.get("type") != "Polygon" or not geom.get("coordinates"):
@@ -94,6 +95,8 @@ def read_grid_cells(path: Path) -> tuple[pd.DataFrame, float, float]:
                 return default
             return v if math.isfinite(v) else default
 
+        if "cell_m" in props and "azimuth_deg" in props:
+            declared.append((num("cell_m", float("nan")), num("azimuth_deg", float("nan"))))
         rows.append({
             "corners_lat": tuple(float(p[1]) for p in pts),
             "corners_lon": tuple(float(p[0]) for p in pts),
@@ -105,6 +108,10 @@ def read_grid_cells(path: Path) -> tuple[pd.DataFrame, float, float]:
     if not rows:
         return empty, float("nan"), float("nan")
     cells = pd.DataFrame(rows, columns=cols)
+    if declared and all(math.isfinite(c) and math.isfinite(a) for c, a in declared[:1]):
+        # analyze states its grid (cell size, azimuth) on every cell: trust it over a measurement
+        cell_m, az_deg = declared[0]
+        return cells, float(cell_m), math.radians(az_deg) % (math.pi / 2)
     cell_m, az = _measure_grid(cells)
     return cells, cell_m, az
 

@@ -74,8 +74,7 @@ def flight_date(outcome: FlightOutcome) -> str:
     if outcome.date:
         return outcome.date
     s = outcome.summary or {}
-    for key in ("date", "start_utc", "utc_start", "video_start_utc", "log_start_utc",
-                "creation_time"):
+    for key in ("flight_date", "flight_utc_start", "date", "start_utc"):
         v = s.get(key)
         if not v and isinstance(s.get("flight"), dict):
             v = s["flight"].get(key)

@@ -12,11 +12,13 @@ an unsplit run.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import math
+import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -77,44 +79,137 @@ def segment_dir(flight_dir: str | Path, k: int) -> Path:
     return Path(flight_dir) / SEGMENTS_DIR / f"{k:03d}"
 
 
+def analyze_range(rng: tuple[float, float]) -> tuple[float, float]:
+    """``AnalyzeOptions.time_range_s`` for the half-open segment ``[t0, t1)``.
+
+    analyze keeps candidates with ``t0 <= t <= t1``; pulling a finite end in by 1 µs (far below a
+    frame period) gives a frame sitting exactly on a boundary to the later segment only.
+    """
+    t0, t1 = rng
+    return (float(t0), float(t1) - 1e-6 if math.isfinite(t1) else math.inf)
+
+
+def _segment_extra() -> dict[str, Any]:
+    # A segment's own report is never read: skip it (report is not part of the fingerprint).
+    return {"report": False, "keep_checkpoint": True}
+
+
+@contextlib.contextmanager
+def _keeping_checkpoint() -> Iterator[None]:
+    """Keep the per-frame checkpoint a segment's analyze would delete when it finishes.
+
+    Uses ``AnalyzeOptions.keep_checkpoint`` when the pipeline has it. Otherwise (stop-gap) the
+    pipeline's ``Checkpoint.remove`` only closes the file for the duration of this call; a Dask
+    worker with one thread runs one task at a time, so nothing else in the process is affected.
+    """
+    from tarspot import pipeline
+
+    if "keep_checkpoint" in {f.name for f in dataclasses.fields(pipeline.AnalyzeOptions)}:
+        yield
+        return
+    original = pipeline.Checkpoint.remove
+
+    def keep(self: Any) -> None:
+        self.close()
+
+    pipeline.Checkpoint.remove = keep  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        pipeline.Checkpoint.remove = original  # type: ignore[method-assign]
+
+
+def _checkpoint_of(spec: FlightSpec, out_dir: Path, options: Any) -> Any:
+    from tarspot import pipeline
+
+    key = pipeline.fingerprint(spec.videos[0], spec.log, options.validated())
+    return pipeline.Checkpoint(out_dir, key)
+
+
 def run_segment(spec: FlightSpec, seg_dir: str, time_range_s: tuple[float, float], *,
                 k: int, token: str = "", task_key: str = "", force: bool = False
                 ) -> FlightOutcome:
-    """Analyze one time segment of a flight (a Dask task; errors as values)."""
-    o = run_flight(spec, seg_dir, token=token, task_key=task_key, force=force,
-                   time_range_s=time_range_s, outputs=())
+    """Analyze one time segment of a flight (a Dask task; errors as values).
+
+    Complete = its completion record matches and its checkpoint (what the merge reads) exists.
+    """
+    from tarspot.batch.tasks import build_options
+
+    rng = analyze_range(time_range_s)
+    try:
+        ck = _checkpoint_of(spec, Path(seg_dir),
+                            build_options(spec, Path(seg_dir), time_range_s=rng,
+                                          extra=_segment_extra()))
+        outputs: tuple[str, ...] = (str(ck.path.relative_to(Path(seg_dir))),)
+    except Exception:  # bad options or inputs: run_flight reports them as the failure
+        outputs = ()
+    with _keeping_checkpoint():
+        o = run_flight(spec, seg_dir, token=token, task_key=task_key, force=force,
+                       time_range_s=rng, outputs=outputs, extra_options=_segment_extra())
     return dataclasses.replace(o, segment=k)
 
 
-def merge_split(spec: FlightSpec, flight_dir: str, parts: Sequence[FlightOutcome], *,
-                token: str = "", task_key: str = "", force: bool = False) -> FlightOutcome:
+def merge_split(spec: FlightSpec, flight_dir: str, parts: Sequence[FlightOutcome],
+                plan: Sequence[tuple[float, float]], *, token: str = "", task_key: str = "",
+                force: bool = False) -> FlightOutcome:
     """Merge a split flight's segments (in order) and finish it with one analyze over the whole.
 
-    A failed segment fails the flight with that segment's error (its time range named).
+    The segments' checkpoint records are concatenated in time order into the flight's own
+    checkpoint (their frame positions offset by the candidates of the segments before), so the
+    final analyze resumes with every frame done and only runs the flight-level steps. A failed
+    segment fails the flight with that segment's error.
     """
+    from tarspot.batch.tasks import build_options
+
     t0 = time.monotonic()
+    parts = sorted(parts, key=lambda p: p.segment if p.segment is not None else 0)
+    spent = sum(p.elapsed_s for p in parts)
     failed = [p for p in parts if not p.ok]
     if failed:
         p = failed[0]
+        a, b = plan[p.segment or 0]
         return dataclasses.replace(
-            p, out_dir=flight_dir, segment=None,
-            error=f"segment {p.segment}: {p.error}", elapsed_s=sum(q.elapsed_s for q in parts))
-    from tarspot import pipeline
+            p, out_dir=flight_dir, segment=None, elapsed_s=spent,
+            error=f"segment {p.segment} ({a:.1f}-{b:.1f} s): {p.error}")
+    base = dict(flight_id=spec.flight_id, field=spec.field, date=spec.date, out_dir=flight_dir,
+                source=spec.source)
+    try:
+        records: list[dict[str, Any]] = []
+        offset = 0
+        for p in parts:
+            k = p.segment if p.segment is not None else 0
+            sdir = segment_dir(flight_dir, k)
+            sopts = build_options(spec, sdir, time_range_s=analyze_range(plan[k]),
+                                  extra=_segment_extra())
+            recs = _checkpoint_of(spec, sdir, sopts).load()
+            local_max = 0
+            for r in recs:
+                r = {key: v for key, v in r.items() if key != "key"}
+                local_max = max(local_max, int(r["pos_end"]))
+                r["pos_end"] = offset + int(r["pos_end"])
+                records.append(r)
+            # positions index the candidate frames; a segment's total is what analyze reported
+            offset += int(p.frames_total) if p.frames_total is not None else local_max
+        out = Path(flight_dir)
+        ck = _checkpoint_of(spec, out, build_options(spec, out))
+        ck.open([])
+        try:
+            for r in records:
+                ck.append(r)
+        finally:
+            ck.close()
+    except Exception as e:
+        import traceback
 
-    seg_dirs = [segment_dir(flight_dir, p.segment if p.segment is not None else k)
-                for k, p in enumerate(parts)]
-    merge_fn = getattr(pipeline, "merge_checkpoints", None)
-    if merge_fn is None:
-        from tarspot.errors import DependencyError
-
-        return FlightOutcome(
-            flight_id=spec.flight_id, field=spec.field, date=spec.date, status="failed",
-            out_dir=flight_dir, source=spec.source, error_type="DependencyError",
-            error=str(DependencyError("merging segments needs tarspot.pipeline.merge_checkpoints")),
-            elapsed_s=time.monotonic() - t0)
-    merge_fn([str(d) for d in seg_dirs], flight_dir)
-    o = run_flight(spec, flight_dir, token=token, task_key=task_key, force=True)
-    return dataclasses.replace(o, elapsed_s=o.elapsed_s + sum(p.elapsed_s for p in parts))
+        return FlightOutcome(status="failed", error=f"merging segments: {type(e).__name__}: {e}",
+                             error_type=type(e).__name__, detail=traceback.format_exc(),
+                             elapsed_s=spent + time.monotonic() - t0, **base)  # type: ignore[arg-type]
+    # The final run's progress would count the frames a second time: no token, no events.
+    o = run_flight(spec, flight_dir, token="", task_key=task_key, force=True)
+    if o.ok:
+        shutil.rmtree(Path(flight_dir) / SEGMENTS_DIR, ignore_errors=True)
+    return dataclasses.replace(o, elapsed_s=o.elapsed_s + spent,
+                               frames_total=sum(p.frames_total or 0 for p in parts))
 
 
 def submit_split(client: Any, spec: FlightSpec, flight_dir: str,
@@ -125,5 +220,5 @@ def submit_split(client: Any, spec: FlightSpec, flight_dir: str,
         skey = f"{key}-seg{k:03d}"
         futs.append(client.submit(run_segment, spec, str(segment_dir(flight_dir, k)), rng, k=k,
                                   token=token, task_key=skey, force=force, key=skey, pure=False))
-    return client.submit(merge_split, spec, flight_dir, futs, token=token, task_key=key,
-                         force=force, key=key, pure=False)
+    return client.submit(merge_split, spec, flight_dir, futs, list(plan), token=token,
+                         task_key=key, force=force, key=key, pure=False)

@@ -73,6 +73,8 @@ class FlightOutcome:
         Address (or host) of the worker that ran it.
     segment : int or None
         Segment number for a split flight's partial task.
+    frames_total : float or None
+        Candidate frames analyze reported for this task (its progress total).
     """
 
     flight_id: str
@@ -88,6 +90,7 @@ class FlightOutcome:
     worker: str | None = None
     source: str = ""
     segment: int | None = None
+    frames_total: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -109,6 +112,7 @@ class _WorkerProgress:
         self.token, self.task, self.flight_id = token, task, flight_id
         self.min_interval_s = min_interval_s
         self._last = 0.0
+        self.frames_total: float | None = None
         self._worker: Any = None
         try:
             from distributed import get_worker
@@ -118,6 +122,8 @@ class _WorkerProgress:
             self._worker = None
 
     def __call__(self, done: float, total: float | None = None, unit: str = "it") -> None:
+        if unit == "frames" and total is not None:
+            self.frames_total = float(total)
         if self._worker is None:
             return
         now = time.monotonic()
@@ -238,7 +244,8 @@ def _default_analyze() -> AnalyzeFn:
 
 def build_options(spec: FlightSpec, out_dir: Path, *,
                   time_range_s: tuple[float, float] | None = None,
-                  options_cls: type | None = None) -> Any:
+                  options_cls: type | None = None,
+                  extra: Mapping[str, Any] | None = None) -> Any:
     """The ``AnalyzeOptions`` for ``spec``: its overrides, the flight folder, overwrite allowed.
 
     The batch owns the flight folder (the completion record decides what is redone), so analyze is
@@ -251,11 +258,13 @@ def build_options(spec: FlightSpec, out_dir: Path, *,
     names = {f.name for f in dataclasses.fields(options_cls)}
     kw: dict[str, Any] = dict(spec.options)
     if "out_dir" in names:
-        kw["out_dir"] = out_dir
+        kw["out_dir"] = str(out_dir)
     if "overwrite" in names:
         kw["overwrite"] = True
     if "resume" in names:
         kw["resume"] = True
+    if "workers" in names:
+        kw["workers"] = 1  # one Dask worker process = one core
     if time_range_s is not None:
         if "time_range_s" not in names:
             from tarspot.errors import DependencyError
@@ -264,6 +273,9 @@ def build_options(spec: FlightSpec, out_dir: Path, *,
                 "splitting a video needs AnalyzeOptions.time_range_s, which this tarspot lacks"
             )
         kw["time_range_s"] = (float(time_range_s[0]), float(time_range_s[1]))
+    for k, v in (extra or {}).items():
+        if k in names:
+            kw[k] = v
     return options_cls(**kw)
 
 
@@ -290,6 +302,7 @@ def run_flight(
     outputs: Sequence[str] = FLIGHT_OUTPUTS,
     time_range_s: tuple[float, float] | None = None,
     options_cls: type | None = None,
+    extra_options: Mapping[str, Any] | None = None,
 ) -> FlightOutcome:
     """Analyze one flight into ``flight_dir``; never raises for the flight's own errors.
 
@@ -311,6 +324,8 @@ def run_flight(
         Analyze only this video-time range (a segment of a split flight).
     options_cls : type, optional
         The options dataclass (default :class:`tarspot.pipeline.AnalyzeOptions`).
+    extra_options : mapping, optional
+        Further option values set by the batch (applied when the options class has the field).
     """
     t0 = time.monotonic()
     out = Path(flight_dir)
@@ -334,11 +349,13 @@ def run_flight(
             raise InputError("; ".join(missing))
         _limit_threads()
         fn = analyze_fn or _default_analyze()
-        options = build_options(spec, out, time_range_s=time_range_s, options_cls=options_cls)
+        options = build_options(spec, out, time_range_s=time_range_s, options_cls=options_cls,
+                                extra=extra_options)
         reporter.emit(0, None, "frames", state="started")
         result = fn(spec.video, spec.log, options, progress=reporter)
         outcome = FlightOutcome(status="done", summary=_summary_of(result), worker=worker,
-                                elapsed_s=time.monotonic() - t0, **base)
+                                elapsed_s=time.monotonic() - t0,
+                                frames_total=reporter.frames_total, **base)
         _write_record(out, spec, fp, outcome, outputs)
         reporter.emit(1, 1, "flight", state="done")
         return outcome
