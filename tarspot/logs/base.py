@@ -6,6 +6,10 @@ import contextlib
 import dataclasses
 import io
 import logging
+import os
+import sys
+import tempfile
+import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -122,22 +126,49 @@ def wrap_pi(a: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- quiet third parties
+_QUIET_LOCK = threading.Lock()
+
+
 @contextlib.contextmanager
 def quiet_stdio() -> Iterator[io.StringIO]:
-    """Capture what third-party readers print (pymavlink, pyulog) so ``--json`` stays clean.
+    """Capture what third-party readers print (pymavlink, its C indexer, pyulog).
 
-    ``sys.stdout``/``sys.stderr`` are redirected (both libraries print from Python); the captured
-    text is yielded and logged at DEBUG level. A progress bar constructed before the block keeps
-    its own reference to the real stderr and is unaffected.
+    ``--json`` output must stay clean, so both the Python streams and the process file
+    descriptors 1 and 2 are redirected for the duration (pymavlink's ``dfindexer`` extension
+    writes "bad header" lines straight to fd 2). The captured text is yielded and logged at
+    DEBUG level. Held under a lock: descriptors are process-wide. Do not report progress from
+    inside the block (it would be captured too).
     """
     buf = io.StringIO()
-    try:
-        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
-            yield buf
-    finally:
-        text = buf.getvalue().strip()
-        if text:
-            log.debug("third-party reader said: %s", text[:2000])
+    with _QUIET_LOCK:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
+        saved: list[tuple[int, int]] = []
+        tmp = tempfile.TemporaryFile()
+        try:
+            for fd in (1, 2):
+                try:
+                    saved.append((fd, os.dup(fd)))
+                    os.dup2(tmp.fileno(), fd)
+                except OSError:
+                    pass
+            with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+                yield buf
+        finally:
+            for fd, dup in saved:
+                os.dup2(dup, fd)
+                os.close(dup)
+            tmp.seek(0)
+            raw = tmp.read().decode("utf-8", "replace")
+            tmp.close()
+            if raw:
+                buf.write(raw)
+            text = buf.getvalue().strip()
+            if text:
+                log.debug("third-party reader said: %s", text[:2000])
 
 
 # ---------------------------------------------------------------------- building frames

@@ -11,7 +11,6 @@ from __future__ import annotations
 import io
 import re
 import struct
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -250,24 +249,17 @@ class _BinTables(_Tables):
         super().__init__()
         from pymavlink import DFReader
 
-        cb: Callable[[int], None] | None = None
-        if progress is not None:
-            prog = progress
-
-            def cb(pct: int) -> None:
-                prog(float(pct), 100.0, "%")
-
+        # no progress callback into pymavlink: its output is captured (see quiet_stdio)
         try:
             with quiet_stdio():
-                self.reader = DFReader.DFReader_binary(
-                    str(path), zero_time_base=True, progress_callback=cb
-                )
+                self.reader = DFReader.DFReader_binary(str(path), zero_time_base=True)
         except Exception as e:  # pymavlink raises bare Exceptions, struct/index errors...
             raise FormatError(f"{path}: damaged DataFlash log ({type(e).__name__}: {e})") from e
         r = self.reader
         self.bytes_total = int(r.data_len)
         self.buf = np.frombuffer(r.data_map, dtype=np.uint8)
         end = 0
+        covered = 0
         self.fmt: dict[str, Any] = {}
         self.offs: dict[str, np.ndarray] = {}
         for tid, f in r.formats.items():
@@ -284,7 +276,10 @@ class _BinTables(_Tables):
             self.fmt[f.name] = f
             self.offs[f.name] = offs
             self.counts[f.name] = len(offs)
+            covered += len(offs) * f.len
         self.bytes_read = end
+        if covered < end:
+            self.warnings.append(f"skipped {end - covered} damaged or unknown bytes inside the log")
 
     def _decode(self, name: str) -> dict[str, np.ndarray] | None:
         f = self.fmt[name]
@@ -332,18 +327,9 @@ class _TextTables(_Tables):
         super().__init__()
         from pymavlink import DFReader
 
-        cb: Callable[[int], None] | None = None
-        if progress is not None:
-            prog = progress
-
-            def cb(pct: int) -> None:
-                prog(float(pct), 100.0, "%")
-
         try:
             with quiet_stdio():
-                self.reader = DFReader.DFReader_text(
-                    str(path), zero_time_base=True, progress_callback=cb
-                )
+                self.reader = DFReader.DFReader_text(str(path), zero_time_base=True)
         except Exception as e:
             raise FormatError(
                 f"{path}: damaged DataFlash text log ({type(e).__name__}: {e})"
@@ -859,9 +845,14 @@ def _origin_from_pos(position: pd.DataFrame, glob: pd.DataFrame) -> Origin | Non
 
 def read_dataflash(path: Path, *, text: bool = False, progress: ProgressFn | None = None) -> Flight:
     """Read an ArduPilot DataFlash log (binary ``.bin`` or text ``.log``) into a :class:`Flight`."""
+    size = float(path.stat().st_size)
+    if progress is not None:
+        progress(0.0, size, "B")
     tabs: _BinTables | _TextTables = (
         _TextTables(path, progress) if text else _BinTables(path, progress)
     )
+    if progress is not None:
+        progress(size / 2, size, "B")  # indexed; decoding next
     try:
         try:
             flight = _flight_from_tables(tabs, path)
@@ -871,6 +862,8 @@ def read_dataflash(path: Path, *, text: bool = False, progress: ProgressFn | Non
             raise FormatError(f"{path}: damaged DataFlash log ({type(e).__name__}: {e})") from e
     finally:
         tabs.close()
+    if progress is not None:
+        progress(size, size, "B")
     for w in flight.meta.warnings:
         log.warning("%s: %s", path.name, w)
     return flight
@@ -984,6 +977,8 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
     cu = flight.controls_unit
     if flight.has("controls") and cu and cu != "normalised":
         head.append(_Msg("MSG", t_start, Message=f"tarspot: controls_unit={cu}"[:64]))
+    mode = flight.meta.extra.get("mode_num", 3) if isinstance(flight.meta.extra, dict) else 3
+    head.append(_Msg("MODE", t_start, Mode=mode, ModeNum=mode, Rsn=0))
     if params:
         names = sorted(params)
         head.append(
@@ -995,8 +990,6 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
                 Default=np.array([params[n] for n in names]),
             )
         )
-    mode = flight.meta.extra.get("mode_num", 3) if isinstance(flight.meta.extra, dict) else 3
-    head.append(_Msg("MODE", t_start, Mode=mode, ModeNum=mode, Rsn=0))
     if flight.origin is not None:
         o = flight.origin
         head.append(

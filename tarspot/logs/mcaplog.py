@@ -546,7 +546,7 @@ def _assemble(
                 o if isinstance(o, bytes) else json.dumps(o).encode() for _, o in items
             )
             try:
-                df = pd.read_json(io.BytesIO(blob), lines=True, dtype=False, convert_dates=False)
+                df = pd.read_json(io.BytesIO(blob), lines=True, dtype=False)
                 df = df.apply(pd.to_numeric, errors="coerce").astype(np.float64)
             except ValueError:
                 warnings.append(f"{topic}: undecodable JSON messages skipped")
