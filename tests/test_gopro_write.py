@@ -289,6 +289,10 @@ def test_header_metadata_and_local_creation_time(recording: Path) -> None:
     assert mvhd.next_track_id == 3 and mp4box.track_ids(moov) == [1, 2]
     stsd = moov.find_all("trak/mdia/minf/stbl/stsd")[1].payload
     assert stsd[12:16] == b"gpmd"
+    with open(recording, "rb") as fh:
+        tops = [b.type for b in mp4box.read_top_level(fh)]
+    assert tops == [b"ftyp", b"free", b"mdat", b"moov"]  # one mdat, like a GoPro file
+    assert [c.type for c in moov.children][:2] == [b"mvhd", b"udta"]
 
 
 def test_video_packets_unchanged_by_the_added_track(tmp_path: Path) -> None:
@@ -481,12 +485,47 @@ def test_append_track_to_faststart_mp4(tmp_path: Path) -> None:
     mp4box.append_track(path, mp4box.DataTrack(samples=payloads, durations=[300, 100]))
     with open(path, "rb") as fh:
         tops = [b.type for b in mp4box.read_top_level(fh)]
-    assert tops[: len(before)] == [b"free" if t == b"moov" else t for t in before]
-    assert tops[len(before) :] == [b"mdat", b"moov"]
+    # old moov blanked, the last mdat extended in place (one mdat, as GoPro), new moov at the end
+    assert tops == [b"free" if t == b"moov" else t for t in before] + [b"moov"]
     pk = gpmd_packets(path)
     assert [(p[0], p[1], p[2]) for p in pk] == [(0, 300, payloads[0]), (300, 100, payloads[1])]
     with av.open(str(path)) as c:
         assert len(list(c.decode(video=0))) == 10
+
+
+def test_second_mdat_when_the_media_does_not_end_the_file(tmp_path: Path) -> None:
+    path = tmp_path / "tail.mp4"
+    write_recording(path, n_frames=8, gpmf=False)
+    with open(path, "ab") as fh:
+        fh.write(mp4box.box(b"free", b"\0" * 20))  # something after moov
+    payloads = [klv_string(b"TEST", "abc")]
+    mp4box.append_track(path, mp4box.DataTrack(samples=payloads, durations=[267]))
+    with open(path, "rb") as fh:
+        tops = [b.type for b in mp4box.read_top_level(fh)]
+    assert tops == [b"ftyp", b"free", b"mdat", b"free", b"free", b"mdat", b"moov"]
+    assert [p[2] for p in gpmd_packets(path)] == payloads
+    with av.open(str(path)) as c:
+        assert len(list(c.decode(video=0))) == 8
+
+
+def test_mdat_header_grows_to_64_bit_in_place(tmp_path: Path) -> None:
+    """Past 4 GiB the mdat takes over FFmpeg's 8-byte 'free' to get a 64-bit size (sparse file)."""
+    path = tmp_path / "big.bin"
+    size32 = 0xFFFFFFFF - 40
+    with open(path, "wb") as fh:
+        fh.write(mp4box.box(b"ftyp", b"isom\0\0\0\0"))
+        fh.write(mp4box.box(b"free"))
+        fh.write(struct.pack(">I4s", size32, b"mdat"))
+        fh.truncate(16 + 8 + size32)
+    with open(path, "r+b") as fh:
+        before = mp4box.read_top_level(fh)
+        assert mp4box._grow_mdat(fh, before, 100)
+        fh.seek(0, 2)
+        fh.write(b"\0" * 100)
+        after = mp4box.read_top_level(fh)
+    assert [b.type for b in after] == [b"ftyp", b"mdat"]
+    assert after[1].header_size == 16 and after[1].size == 8 + size32 + 100
+    assert after[1].payload_offset == before[2].payload_offset  # no sample moved
 
 
 def test_co64_used_beyond_4_gib() -> None:

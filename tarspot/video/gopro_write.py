@@ -792,6 +792,7 @@ class GoProWriter:
             klv_values(b"TSMP", "L", [total]),
             klv_string(b"STNM", name),
             klv_string(b"ORIN", self.imu_orin),
+            klv_string(b"ORIO", "ZXY"),  # GoPro's output order (HERO5's Z, X, Y), as a MAX writes
             klv_string(b"SIUN", unit),
             klv_values(b"SCAL", "s", [scal]),
             klv_values(b"TMPC", "f", [self.imu_temperature_c]),

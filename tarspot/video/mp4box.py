@@ -306,6 +306,31 @@ def _mdat_header(payload_len: int) -> bytes:
     return struct.pack(">I4sQ", 1, b"mdat", payload_len + 16)
 
 
+def _grow_mdat(fh: BinaryIO, boxes: Sequence[BoxHeader], extra: int) -> bool:
+    """Make the last box (an ``mdat`` ending at the write position) ``extra`` bytes longer.
+
+    A 32-bit header that would overflow becomes a 64-bit one by taking over the 8-byte ``free``
+    box FFmpeg leaves in front of ``mdat`` for exactly this; the payload does not move. False when
+    that is impossible (the caller then appends a second ``mdat``).
+    """
+    mdat = boxes[-1]
+    new_size = mdat.size + extra
+    if mdat.header_size == 16:
+        fh.seek(mdat.offset + 8)
+        fh.write(struct.pack(">Q", new_size))
+        return True
+    if new_size <= _U32_MAX:
+        fh.seek(mdat.offset)
+        fh.write(struct.pack(">I", new_size))
+        return True
+    prev = boxes[-2] if len(boxes) >= 2 else None
+    if prev is not None and prev.type in (b"free", b"skip") and prev.size == 8:
+        fh.seek(prev.offset)
+        fh.write(struct.pack(">I4sQ", 1, b"mdat", new_size + 8))
+        return True
+    return False
+
+
 def append_track(
     path: str | os.PathLike[str],
     track: DataTrack | None,
@@ -314,10 +339,12 @@ def append_track(
 ) -> None:
     """Add ``track`` (and/or ``udta`` boxes) to the finished MP4 at ``path``, in place.
 
-    The new samples go into an ``mdat`` appended after the existing media, followed by the new
-    ``moov``. When the old ``moov`` is the last box it is cut off; otherwise it is turned into a
-    ``free`` box. No byte of existing media moves, so the other tracks' ``stco``/``co64`` offsets
-    stay correct. ``udta_boxes`` replace same-type boxes already in ``moov/udta``.
+    The old ``moov`` is cut off when it is the last box, otherwise blanked to ``free``. The new
+    samples are appended to the media: the last ``mdat`` is extended when it ends there (as in
+    every PyAV/FFmpeg file, keeping GoPro's one-``mdat`` layout that gpmf-parser requires),
+    otherwise a new ``mdat`` is added. The new ``moov`` follows. No byte of existing media moves,
+    so the other tracks' ``stco``/``co64`` offsets stay correct. ``udta_boxes`` replace same-type
+    boxes already in ``moov/udta`` and come first; ``udta`` is moved right after ``mvhd``.
     """
     p = Path(path)
     with open(p, "r+b") as fh:
@@ -336,13 +363,14 @@ def append_track(
                 fh.seek(b.offset)
                 fh.write(struct.pack(">I", b.size))
         if mh is tops[-1]:
-            base = mh.offset
-            fh.truncate(base)
+            end = mh.offset
+            fh.truncate(end)
+            rest = tops[:-1]
         else:
             fh.seek(mh.offset + 4)
             fh.write(b"free")
-            fh.seek(0, os.SEEK_END)
-            base = fh.tell()
+            end = tops[-1].end
+            rest = tops
 
         mvhd_node = moov.find("mvhd")
         if mvhd_node is None:
@@ -356,8 +384,17 @@ def append_track(
             if len(track.samples) != len(track.durations):
                 raise ValueError("one duration per sample is needed")
             blob = b"".join(track.samples)
-            head = _mdat_header(len(blob))
-            offsets, pos = [], base + len(head)
+            last = rest[-1] if rest else None
+            if (
+                last is not None
+                and last.type == b"mdat"
+                and last.end == end
+                and _grow_mdat(fh, rest, len(blob))
+            ):
+                head = b""  # GoPro files have one mdat; GoPro's own parser rejects a second
+            else:
+                head = _mdat_header(len(blob))
+            offsets, pos = [], end + len(head)
             for s in track.samples:
                 offsets.append(pos)
                 pos += len(s)
@@ -369,18 +406,18 @@ def append_track(
             blob = head + blob
         mvhd_node.payload = patch_mvhd(mvhd_node.payload, duration=duration, next_track_id=next_id)
         if new_trak is not None:
-            last = max(i for i, c in enumerate(moov.children) if c.type in (b"trak", b"mvhd"))
-            moov.children.insert(last + 1, parse_tree(new_trak).children[0])
+            at = max(i for i, c in enumerate(moov.children) if c.type in (b"trak", b"mvhd"))
+            moov.children.insert(at + 1, parse_tree(new_trak).children[0])
         if udta_boxes:
-            udta = moov.find("udta")
-            if udta is None:
-                udta = Node(b"udta")
-                moov.children.append(udta)
-            for raw in udta_boxes:
-                new = parse_tree(raw).children[0]
-                udta.children = [c for c in udta.children if c.type != new.type]
-                udta.children.append(new)
-        fh.seek(base)
+            # GoPro keeps udta right after mvhd, its own boxes first. (telemetry-parser also
+            # misreads a udta/GPMF box that ends at the very end of the file.)
+            udta = moov.find("udta") or Node(b"udta")
+            moov.children = [c for c in moov.children if c is not udta]
+            moov.children.insert(1 if moov.children[0].type == b"mvhd" else 0, udta)
+            ours = [parse_tree(raw).children[0] for raw in udta_boxes]
+            kinds = {n.type for n in ours}
+            udta.children = ours + [c for c in udta.children if c.type not in kinds]
+        fh.seek(end)
         fh.write(blob)
         fh.write(moov.to_bytes())
         fh.truncate()
