@@ -10,9 +10,11 @@ of GDAL column types. Strings from input files go through the json / csv / XML e
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
+import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -21,7 +23,27 @@ from xml.sax.saxutils import escape as xml_escape
 import numpy as np
 import pandas as pd
 
-from tarspot.atomic import atomic_open, write_text
+from tarspot.atomic import atomic_open
+from tarspot.atomic import write_text as _atomic_write_text
+
+
+def publish(path: str | Path) -> Path:
+    """Give a written output the permissions a normal file would get (0666 minus the umask).
+
+    ``tempfile.mkstemp`` (used for atomic writes) creates files readable by the owner only; a map
+    product is meant to be shared.
+    """
+    p = Path(path)
+    umask = os.umask(0)
+    os.umask(umask)
+    with contextlib.suppress(OSError):
+        os.chmod(p, 0o666 & ~umask)
+    return p
+
+
+def write_text(path: str | Path, text: str, *, overwrite: bool = True) -> Path:
+    """Atomic UTF-8 text write, then :func:`publish`."""
+    return publish(_atomic_write_text(path, text, overwrite=overwrite))
 
 #: ESRI-style WKT for WGS 84 geographic coordinates (what QGIS/GDAL expect in a .prj sidecar).
 WGS84_PRJ = (
@@ -140,8 +162,8 @@ def polygons_geojson(
     for ring, rec in zip(rings_lonlat, props.to_dict("records")):
         if len(ring) < 3:
             continue
-        props = {str(k): v for k, v in rec.items()}
-        feats.append(feature(polygon(ring, decimals=decimals), props, fid=props[id_col] if id_col else None))
+        attrs: dict[str, Any] = {str(k): v for k, v in rec.items()}
+        feats.append(feature(polygon(ring, decimals=decimals), attrs, fid=attrs[id_col] if id_col else None))
     return write_geojson(path, feats, overwrite=overwrite, name=name)
 
 
@@ -212,6 +234,7 @@ def points_csv(
             w.writerow(
                 [_fmt_cell(lat, 9), _fmt_cell(lon, 9), *(_fmt_cell(rec[c], decimals) for c in rest), wkt]
             )
+    publish(path)
     write_text(path.with_suffix(".prj"), WGS84_PRJ, overwrite=True)
     write_text(path.with_suffix(".csvt"), ",".join(f'"{t}"' for t in types) + "\n", overwrite=True)
     return path
@@ -224,7 +247,7 @@ def table_csv(df: pd.DataFrame, path: str | Path, *, decimals: int = 9, overwrit
         w.writerow([str(c) for c in df.columns])
         for row in df.itertuples(index=False):
             w.writerow([_fmt_cell(v, decimals) for v in row])
-    return Path(path)
+    return publish(path)
 
 
 def write_json(obj: Any, path: str | Path, *, overwrite: bool = False) -> Path:

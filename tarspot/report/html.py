@@ -252,4 +252,6 @@ def render_report(
 
 def write_report(path: str | Path, *, overwrite: bool = False, **kwargs: Any) -> Path:
     """Render (:func:`render_report`) and write atomically."""
-    return write_text(path, render_report(**kwargs), overwrite=overwrite)
+    from tarspot.export import publish
+
+    return publish(write_text(path, render_report(**kwargs), overwrite=overwrite))
