@@ -684,11 +684,12 @@ def parse_telemetry(
     if bad:
         warnings.append(f"{bad} of {n} GPMF payloads were malformed (read up to the damage)")
 
-    # Camera device: the one carrying the most of the streams we care about.
-    wanted = ("GYRO", "ACCL", "SHUT", "GPS5", "GPS9")
+    # Camera device: the one carrying the most camera streams; then DVID 1; then the first.
+    wanted = ("GYRO", "ACCL", "SHUT", "GPS5", "GPS9", "ISOE", "ISOG", "CORI", "IORI", "GRAV")
+    order = list(devices.values())
 
-    def score(d: _Device) -> tuple[int, int]:
-        return (sum(k in d.streams for k in wanted), -list(devices.values()).index(d))
+    def score(d: _Device) -> tuple[int, int, int]:
+        return (sum(k in d.streams for k in wanted), int(d.dvid == "1"), -order.index(d))
 
     cam = max(devices.values(), key=score)
     model_name = model

@@ -11,6 +11,7 @@ end of its last frame (so consecutive chapters join without a gap or an overlap)
 from __future__ import annotations
 
 import logging
+import math
 import re
 import struct
 from collections.abc import Generator, Iterator, Sequence
@@ -521,7 +522,9 @@ class Video:
                         yield Frame(best[0], best[1], self._to_image(best[3], width), best[2])
                     grid_t += every_s
                 prev = cur
-        if prev is not None and grid_t <= prev[1] + 1e-9 and prev[0] != last_idx:
+        # A grid time before the middle of the last frame still has that frame as its nearest.
+        half = 0.5 / self.fps if self.fps else 0.0
+        if prev is not None and grid_t < self.duration_s - half and prev[0] != last_idx:
             yield Frame(prev[0], prev[1], self._to_image(prev[3], width), prev[2])
 
     def _frames_at(
@@ -537,8 +540,10 @@ class Video:
         seek_gap = max(2.0 * gop, 1.0)
         last_idx = -1
         k = 0
+        forced: int | None = None
         while k < len(targets):
-            ci = self._chapter_of(float(targets[k]))
+            ci = self._chapter_of(float(targets[k])) if forced is None else forced
+            forced = None
             ch = self.chapters[ci]
             t_loc0 = float(targets[k]) - ch.offset_s
             gen = self._decode(ci, seek_s=t_loc0, keyframes_only=keyframes_only)
@@ -555,23 +560,34 @@ class Video:
                         last_idx = best[0]
                         yield Frame(best[0], best[1], self._to_image(best[3], width), best[2])
                     k += 1
+                prev = cur
                 if k >= len(targets):
                     break
                 nxt = float(targets[k])
                 if self._chapter_of(nxt) != ci or nxt - t > seek_gap:
                     restart = True
                     break
-                prev = cur
             gen.close()
-            if not restart and k < len(targets):
-                # Chapter ended before the target: the last frame is the nearest one there.
-                if prev is not None and self._chapter_of(float(targets[k])) == ci:
-                    if prev[0] != last_idx:
-                        last_idx = prev[0]
-                        yield Frame(prev[0], prev[1], self._to_image(prev[3], width), prev[2])
-                    while k < len(targets) and self._chapter_of(float(targets[k])) == ci:
-                        k += 1
-                elif self._chapter_of(float(targets[k])) == ci:
+            if restart or k >= len(targets):
+                continue
+            # The chapter ended before targets[k]: its last frame or the next chapter's first
+            # frame is the nearest.
+            nxt_first = math.inf
+            if ci + 1 < len(self.chapters):
+                nc = self.chapters[ci + 1]
+                nxt_first = nc.offset_s + nc.start_s
+            while k < len(targets) and self._chapter_of(float(targets[k])) == ci:
+                tk = float(targets[k])
+                if prev is None or abs(nxt_first - tk) < abs(prev[1] - tk):
+                    break
+                if prev[0] != last_idx:
+                    last_idx = prev[0]
+                    yield Frame(prev[0], prev[1], self._to_image(prev[3], width), prev[2])
+                k += 1
+            if k < len(targets) and self._chapter_of(float(targets[k])) == ci:
+                if ci + 1 < len(self.chapters):
+                    forced = ci + 1
+                else:
                     k += 1  # nothing decodable there
 
 
