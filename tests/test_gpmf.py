@@ -13,13 +13,29 @@ from tarspot.errors import FormatError
 from tarspot.video.gpmf import Payload, parse_gpsu, parse_payload, parse_telemetry
 
 # ----------------------------------------------------------------------------- KLV helpers
-_FMT = {"b": "b", "B": "B", "s": "h", "S": "H", "l": "i", "L": "I", "f": "f", "d": "d", "j": "q", "J": "Q"}
+_FMT = {
+    "b": "b",
+    "B": "B",
+    "s": "h",
+    "S": "H",
+    "l": "i",
+    "L": "I",
+    "f": "f",
+    "d": "d",
+    "j": "q",
+    "J": "Q",
+}
 
 
 def klv(key: str, type_char: str, size: int, repeat: int, data: bytes) -> bytes:
     assert len(data) == size * repeat
     pad = (-len(data)) % 4
-    return key.encode() + struct.pack(">cBH", type_char.encode("latin-1"), size, repeat) + data + b"\0" * pad
+    return (
+        key.encode()
+        + struct.pack(">cBH", type_char.encode("latin-1"), size, repeat)
+        + data
+        + b"\0" * pad
+    )
 
 
 def num(key: str, type_char: str, values) -> bytes:
@@ -39,7 +55,9 @@ def nest(key: str, *children: bytes) -> bytes:
     return klv(key, "\0", 1, len(body), body)
 
 
-def gyro_strm(raw: np.ndarray, *, stmp_us: int | None, tsmp: int | None, scal=100, orin=None, timo=None) -> bytes:
+def gyro_strm(
+    raw: np.ndarray, *, stmp_us: int | None, tsmp: int | None, scal=100, orin=None, timo=None
+) -> bytes:
     parts = []
     if stmp_us is not None:
         parts.append(num("STMP", "J", [stmp_us]))
@@ -62,7 +80,9 @@ def devc(*streams: bytes, dvid: int = 1, name: str = "HERO8 Black") -> bytes:
 # ----------------------------------------------------------------------------- KLV walk
 def test_header_nesting_padding_and_types() -> None:
     buf = devc(
-        nest("STRM", text("STNM", "odd"), num("ABCD", "b", [[1, -2, 3]]), num("QQQQ", "S", [7, 8, 9])),
+        nest(
+            "STRM", text("STNM", "odd"), num("ABCD", "b", [[1, -2, 3]]), num("QQQQ", "S", [7, 8, 9])
+        ),
     )
     top = parse_payload(buf)
     assert [k.key for k in top] == ["DEVC"]
@@ -90,7 +110,9 @@ def test_fixed_point_and_utc_and_fourcc_types() -> None:
 
 
 def test_complex_type_uses_type_string() -> None:
-    rec = struct.pack(">ihB", 123456, -7, 9) + b"\0"  # l s B + pad byte declared via 'x'? no: size 7
+    rec = (
+        struct.pack(">ihB", 123456, -7, 9) + b"\0"
+    )  # l s B + pad byte declared via 'x'? no: size 7
     rec = struct.pack(">ihB", 123456, -7, 9)
     strm = nest("STRM", text("TYPE", "lsB"), klv("CMPX", "?", 7, 2, rec + rec))
     k = parse_payload(strm)[0].children[1]
@@ -159,7 +181,7 @@ def test_stmp_timing_anchored_on_shutter() -> None:
     chunks = []
     i = 0
     k = 0
-    for j, n in enumerate(n_per):
+    for n in n_per:
         t_first = 0.0042 + i / rate  # gyro starts 4.2 ms after the first exposure
         frames = np.arange(k, k + 30)
         shut = nest(
@@ -169,7 +191,9 @@ def test_stmp_timing_anchored_on_shutter() -> None:
             num("SHUT", "f", np.full((30, 1), 1 / 240)),
         )
         raw = np.tile([[100, 200, -300]], (n, 1))
-        chunks.append(devc(gyro_strm(raw, stmp_us=round(t_first * 1e6), tsmp=i + n, orin="XYZ"), shut))
+        chunks.append(
+            devc(gyro_strm(raw, stmp_us=round(t_first * 1e6), tsmp=i + n, orin="XYZ"), shut)
+        )
         i += n
         k += 30
     tel = parse_telemetry(_payloads(chunks))
@@ -191,7 +215,9 @@ def test_tsmp_least_squares_without_stmp() -> None:
     ends = np.arange(1, 11) * dur
     cum = np.floor(ends * rate).astype(int) + 1  # samples at i / rate with t <= payload end
     counts = np.diff(np.concatenate([[0], cum]))
-    chunks = [devc(gyro_strm(np.zeros((n, 3)), stmp_us=None, tsmp=int(c))) for n, c in zip(counts, cum)]
+    chunks = [
+        devc(gyro_strm(np.zeros((n, 3)), stmp_us=None, tsmp=int(c))) for n, c in zip(counts, cum)
+    ]
     tel = parse_telemetry(_payloads(chunks, dur))
     assert tel is not None
     t = tel.gyro["t_s"].to_numpy()
@@ -203,8 +229,19 @@ def test_tsmp_least_squares_without_stmp() -> None:
 
 
 def test_timo_is_subtracted() -> None:
-    chunks = [devc(gyro_strm(np.zeros((100, 3)), stmp_us=None, tsmp=100 * (i + 1), timo=0.25)) for i in range(4)]
-    base = parse_telemetry(_payloads([devc(gyro_strm(np.zeros((100, 3)), stmp_us=None, tsmp=100 * (i + 1))) for i in range(4)], 1.0))
+    chunks = [
+        devc(gyro_strm(np.zeros((100, 3)), stmp_us=None, tsmp=100 * (i + 1), timo=0.25))
+        for i in range(4)
+    ]
+    base = parse_telemetry(
+        _payloads(
+            [
+                devc(gyro_strm(np.zeros((100, 3)), stmp_us=None, tsmp=100 * (i + 1)))
+                for i in range(4)
+            ],
+            1.0,
+        )
+    )
     tel = parse_telemetry(_payloads(chunks, 1.0))
     assert tel is not None and base is not None
     np.testing.assert_allclose(base.gyro["t_s"] - tel.gyro["t_s"], 0.25, atol=1e-9)
@@ -245,7 +282,9 @@ def test_mtrx_then_orio_labels() -> None:
 
 def test_default_axis_order_by_model() -> None:
     raw = np.array([[1, 2, 3]])
-    h5 = parse_telemetry(_payloads([devc(gyro_strm(raw, stmp_us=0, tsmp=1, scal=1), name="HERO5 Black")]))
+    h5 = parse_telemetry(
+        _payloads([devc(gyro_strm(raw, stmp_us=0, tsmp=1, scal=1), name="HERO5 Black")])
+    )
     h8 = parse_telemetry(_payloads([devc(gyro_strm(raw, stmp_us=0, tsmp=1, scal=1))]))
     assert h5 is not None and h8 is not None
     assert h5.gyro[["x_rad_s", "y_rad_s", "z_rad_s"]].iloc[0].tolist() == [2, 3, 1]  # Z,X,Y
@@ -269,7 +308,13 @@ def _gps_strm(rows, *, fix: int, dop100: int, gpsu: bytes, stmp_us: int, tsmp: i
 
 def test_gps5_with_scal_fix_dop_and_gpsu() -> None:
     rows = [[38.6312345, -90.4123456, 187.25, 4.5, 4.6]] * 18
-    stamps = [b"230815143004.100", b"230815143006.101", b"230815143007.102", b"5509100082240400", b"230815143009.104"]
+    stamps = [
+        b"230815143004.100",
+        b"230815143006.101",
+        b"230815143007.102",
+        b"5509100082240400",
+        b"230815143009.104",
+    ]
     chunks = []
     for i, s in enumerate(stamps):
         fix = 0 if i == 4 else 3
@@ -308,7 +353,11 @@ def test_gps9_per_sample_time() -> None:
         rows.append(struct.pack(">7i2H", *[int(round(v * s)) for v, s in zip(vals, scal)]))
     strm = nest("STRM", num("STMP", "J", [0]), num("TSMP", "L", [10]), text("TYPE", spec),
                 num("SCAL", "l", [scal]), klv("GPS9", "?", 32, 10, b"".join(rows)))  # fmt: skip
-    tel = parse_telemetry(_payloads([devc(strm), devc(strm.replace(struct.pack(">Q", 0), struct.pack(">Q", 1_001_000)))]))
+    tel = parse_telemetry(
+        _payloads(
+            [devc(strm), devc(strm.replace(struct.pack(">Q", 0), struct.pack(">Q", 1_001_000)))]
+        )
+    )
     assert tel is not None
     g = tel.gps
     assert g["lat_deg"].iloc[0] == pytest.approx(45.1)
@@ -323,8 +372,12 @@ def test_multiple_devices_and_other_streams() -> None:
     cam = devc(
         gyro_strm(np.zeros((5, 3)), stmp_us=0, tsmp=5),
         nest("STRM", num("STMP", "J", [0]), num("ISOE", "S", [[100], [200]])),
-        nest("STRM", num("STMP", "J", [0]), num("SCAL", "s", [32767]),
-             num("CORI", "s", [[32767, 0, 0, 0], [0, 32767, 0, 0]])),  # fmt: skip
+        nest(
+            "STRM",
+            num("STMP", "J", [0]),
+            num("SCAL", "s", [32767]),
+            num("CORI", "s", [[32767, 0, 0, 0], [0, 32767, 0, 0]]),
+        ),  # fmt: skip
         nest("STRM", num("STMP", "J", [0]), num("GRAV", "s", [[0, 0, 1]])),
     )
     drone = devc(nest("STRM", num("STMP", "J", [0]), num("SCAL", "s", [10]), num("GYRO", "s", [[10, 10, 10]])),
@@ -342,7 +395,10 @@ def test_multiple_devices_and_other_streams() -> None:
 
 
 def test_malformed_payload_counted_not_fatal() -> None:
-    good = [devc(gyro_strm(np.zeros((10, 3)), stmp_us=i * 1_000_000, tsmp=10 * (i + 1))) for i in range(3)]
+    good = [
+        devc(gyro_strm(np.zeros((10, 3)), stmp_us=i * 1_000_000, tsmp=10 * (i + 1)))
+        for i in range(3)
+    ]
     good[1] = good[1][:-9]
     tel = parse_telemetry(_payloads(good, 1.0))
     assert tel is not None
