@@ -578,3 +578,40 @@ def test_tarspot_reader_reads_the_writer_output(recording: Path, tmp_path: Path)
     np.testing.assert_allclose(tel.gyro["t_s"], t_gyro, atol=4e-3)
     got = tel.gyro[["x_rad_s", "y_rad_s", "z_rad_s"]].to_numpy()
     np.testing.assert_allclose(got, gyro_fn(t_gyro), atol=0.51 / 939)
+
+
+@pytest.mark.parametrize("chapter_s", [0.35, 0.5, 1.7, 10.0])
+def test_any_chaptering_keeps_every_sample_once(tmp_path: Path, chapter_s: float) -> None:
+    paths = write_recording(tmp_path / "GH010077.MP4", n_frames=61, chapter_s=chapter_s)
+    per_frames = round(chapter_s * 30000 / 1001)
+    assert len(paths) == -(-61 // per_frames)
+    gyro_t, shut, frames = [], 0, 0
+    for p in paths:
+        with av.open(str(p)) as c:
+            frames += sum(1 for _ in c.decode(video=0))
+        for _, _, raw in gpmd_packets(p):
+            s = streams_of(raw)
+            shut += len(s["SHUT"]["SHUT"])
+            stmp = int(s["GYRO"]["STMP"][0, 0])
+            gyro_t.append(stmp)
+    end = 61 * 1001 / 30000
+    t_gyro = np.arange(0.0, end + 0.2, 1 / GYRO_HZ) + 0.0013
+    assert frames == 61 and shut == 61
+    assert gyro_t == sorted(gyro_t) and len(set(gyro_t)) == len(gyro_t)
+    total = sum(
+        int(streams_of(raw)["GYRO"]["TSMP"][0, 0]) for raw in [gpmd_packets(paths[-1])[-1][2]]
+    )
+    assert total == int(np.sum(t_gyro < end))
+
+
+def test_saturated_imu_is_clipped_like_a_sensor(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    path = tmp_path / "GH010012.MP4"
+    with GoProWriter(path, width=W, height=H) as w:
+        for k in range(5):
+            w.add_frame(frame_image(k))
+        w.add_gyro([0.01, 0.02], [[50.0, 0.0, 0.0], [-50.0, 0.0, 0.0]])
+    g = streams_of(gpmd_packets(path)[0][2])["GYRO"]["GYRO"]
+    assert g[:, 1].tolist() == [32767, -32768]  # X is stored second with ORIN "ZXY"
+    assert "saturated" in caplog.text

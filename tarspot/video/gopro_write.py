@@ -164,11 +164,16 @@ def _orin_map(orin: str) -> tuple[np.ndarray, np.ndarray]:
     return idx, sign
 
 
-def _payload_index(t: np.ndarray, lo: float, hi: float, p_us: int, n_pay: int) -> np.ndarray:
-    """Payload number of each sample time in the chapter window [lo, hi), -1 outside."""
-    sel = (t >= lo) & (t < hi)
-    idx = np.floor((t - lo) * 1e6 / p_us + 1e-9).astype(np.int64)
-    return np.where(sel, np.minimum(idx, n_pay - 1), -1)
+def _payload_bounds(t: np.ndarray, lo: float, hi: float, p_us: int, n_pay: int) -> np.ndarray:
+    """For sorted times ``t``: index bounds (n_pay + 1,) of each payload's samples.
+
+    Payload j of a chapter starting at ``lo`` holds samples with ``lo + j·P <= t < lo + (j+1)·P``
+    (the last one everything up to ``hi``).
+    """
+    i0, i1 = np.searchsorted(t, [lo, hi], side="left")
+    idx = np.floor((t[i0:i1] - lo) * 1e6 / p_us + 1e-9).astype(np.int64)
+    idx = np.minimum(idx, n_pay - 1)
+    return i0 + np.searchsorted(idx, np.arange(n_pay + 1), side="left")
 
 
 # --------------------------------------------------------------------------------------------
@@ -337,6 +342,7 @@ class GoProWriter:
         self._n_frames = 0
         self._closed = False
         self._ignored_telemetry = False
+        self._saturated: set[bytes] = set()
         self._paths: list[Path] = []
 
     # ---- context manager -------------------------------------------------------------------
@@ -712,9 +718,9 @@ class GoProWriter:
             durations[-1] = dur_ms - round((n_pay - 1) * p_us / 1000)
 
             hi = end_s if ch is self._chapters[-1] else t1
-            gyro_j = _payload_index(gyro_t, t0, hi, p_us, n_pay)
-            accl_j = _payload_index(accl_t, t0, hi, p_us, n_pay)
-            gps_j = _payload_index(gps_t, t0, hi, p_us, n_pay)
+            gyro_b = _payload_bounds(gyro_t, t0, hi, p_us, n_pay)
+            accl_b = _payload_bounds(accl_t, t0, hi, p_us, n_pay)
+            gps_b = _payload_bounds(gps_t, t0, hi, p_us, n_pay)
             m = np.arange(ch.n_frames)
             # exact frame -> payload: floor(m / fps / P)
             shut_j = (m * 1_000_000 * fps.denominator) // (fps.numerator * p_us)
@@ -723,18 +729,18 @@ class GoProWriter:
             samples: list[bytes] = []
             for j in range(n_pay):
                 streams: list[bytes] = []
-                sel = accl_j == j
-                if sel.any():
-                    totals["ACCL"] += int(sel.sum())
+                sel = slice(accl_b[j], accl_b[j + 1])
+                if accl_b[j + 1] > accl_b[j]:
+                    totals["ACCL"] += int(accl_b[j + 1] - accl_b[j])
                     streams.append(
                         self._imu_stream(
                             b"ACCL", "Accelerometer", "m/s\xb2", ACCL_SCAL,
                             accl_t[sel], accl_v[sel], totals["ACCL"],
                         )
                     )  # fmt: skip
-                sel = gyro_j == j
-                if sel.any():
-                    totals["GYRO"] += int(sel.sum())
+                sel = slice(gyro_b[j], gyro_b[j + 1])
+                if gyro_b[j + 1] > gyro_b[j]:
+                    totals["GYRO"] += int(gyro_b[j + 1] - gyro_b[j])
                     streams.append(
                         self._imu_stream(
                             b"GYRO", "Gyroscope", "rad/s", GYRO_SCAL,
@@ -755,9 +761,9 @@ class GoProWriter:
                             klv_values(b"SHUT", "f", shut[k0 + fsel]),
                         )
                     )
-                sel = gps_j == j
-                if sel.any():
-                    totals["GPS5"] += int(sel.sum())
+                sel = slice(gps_b[j], gps_b[j + 1])
+                if gps_b[j + 1] > gps_b[j]:
+                    totals["GPS5"] += int(gps_b[j + 1] - gps_b[j])
                     streams.append(
                         self._gps_stream(gps_t[sel], gps_v[sel], totals["GPS5"], first_payload)
                     )
@@ -784,7 +790,8 @@ class GoProWriter:
     ) -> bytes:
         stored = xyz[:, self._orin_idx] * self._orin_sign * scal
         raw = np.clip(np.rint(stored), -32768, 32767)
-        if np.any(np.abs(stored) > 32767.5):
+        if np.any(np.abs(stored) > 32767.5) and key not in self._saturated:
+            self._saturated.add(key)
             log.warning("%s saturated: values beyond ±%.1f clipped", key.decode(), 32767 / scal)
         return klv_nest(
             b"STRM",
