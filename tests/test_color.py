@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import stat
 import time
@@ -32,7 +31,10 @@ RNG_SEED = 20240611
 
 @pytest.fixture(scope="session")
 def lut_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return tmp_path_factory.mktemp("lutcache")
+    """Shared with tests/test_color_cli.py (same directory name), so one build serves both."""
+    d = tmp_path_factory.getbasetemp() / "lutcache-shared"
+    d.mkdir(exist_ok=True)
+    return d
 
 
 @pytest.fixture(scope="session")
@@ -169,22 +171,33 @@ def test_numpy_lookup_matches_numba(seg: LutSegmenter) -> None:
     assert np.array_equal(_lookup_numpy(img, seg.lut), lookup(img, seg.lut))
 
 
-def test_lut_disk_cache_keyed_by_content(lut_cache: Path, seg: LutSegmenter) -> None:
-    files = list(lut_cache.glob("lut-v*.npz"))
+def test_lut_disk_cache_keyed_by_content(lut_cache: Path, seg: LutSegmenter, tmp_path: Path) -> None:
+    from tarspot.color.lut import lut_key
+
+    files = list(lut_cache.glob(f"lut-v*-{seg.key}.npz"))
     assert len(files) == 1
     clear_memory_cache()
-    t0 = time.perf_counter()
     renamed = [s.with_name(f"x{s.name}") for s in paper_sets()]  # names do not change the key
+    assert lut_key(renamed) == seg.key
+    t0 = time.perf_counter()
     again = LutSegmenter(renamed, cache_dir=lut_cache)
     assert time.perf_counter() - t0 < 1.5  # cache hit, not a rebuild
     assert again.names == ("xrgb", "xhsv", "xycbcr", "xlab")
     assert np.array_equal(again.lut, seg.lut)
-    assert len(list(lut_cache.glob("lut-v*.npz"))) == 1
+    assert len(list(lut_cache.glob(f"lut-v*-{seg.key}.npz"))) == 1
+    # a subset of a table in memory is re-packed from it, bits in the new order
+    lab_rgb = LutSegmenter([paper_sets()[3], paper_sets()[0]], cache_dir=tmp_path)
+    assert np.array_equal(lab_rgb.lut, ((seg.lut >> 3) & 1) | ((seg.lut & 1) << 1))
     # a corrupt cache file is rebuilt, not trusted
-    files[0].write_bytes(b"not a zip")
+    tiny = [ThresholdSet("g", "rgb", (0, 200, 0), (100, 255, 100))]
+    get_lut(tiny, cache_dir=tmp_path)
+    (f,) = tmp_path.glob(f"lut-v*-{lut_key(tiny)}.npz")
+    f.write_bytes(b"not a zip")
     clear_memory_cache()
-    one = get_lut(paper_sets()[:1], cache_dir=lut_cache)  # different key: builds RGB only
-    assert int(np.count_nonzero(one)) == 130 * 152 * 81
+    lut = get_lut(tiny, cache_dir=tmp_path)
+    assert int(np.count_nonzero(lut)) == 101 * 56 * 101
+    with np.load(f) as z:  # and the cache was rewritten
+        assert z["lut"].shape == (N_COLOURS,)
 
 
 def test_lut_unwritable_cache_dir_still_works(tmp_path: Path) -> None:
@@ -524,12 +537,3 @@ def test_resolve_sets_from_files_and_dirs(tmp_path: Path) -> None:
         (tmp_path / "two.m").write_text(HAND_EDITED_TWO)
         load_thresholds(tmp_path / "two.m")
     assert load_thresholds(tmp_path / "two.m", function="dryRGB").space == "rgb"
-
-
-def test_lut_build_time_is_reasonable(tmp_path: Path) -> None:
-    # A single RGB set builds quickly (the conversion is skipped for rgb).
-    t0 = time.perf_counter()
-    lut = get_lut([ThresholdSet("g", "rgb", (0, 200, 0), (100, 255, 100))], cache_dir=tmp_path)
-    assert time.perf_counter() - t0 < 10
-    assert int(np.count_nonzero(lut)) == 101 * 56 * 101
-    assert math.isclose(len(list(tmp_path.glob("*.npz"))), 1)

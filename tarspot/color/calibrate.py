@@ -6,7 +6,8 @@ the positives and is improved by exact coordinate ascent (each bound in turn mov
 position given the other five, evaluated over all candidate values with cumulative sums) until no
 bound moves. HSV hue is fitted on the circle, so a hue range through red comes out as a
 wrap-around set. Final bounds sit midway between the nearest included and excluded colour values,
-rounded to the app's 3 decimals when that changes nothing.
+rounded to the app's 3 decimals when that changes nothing; a bound with no colour beyond it (among
+colours the other two channels admit) goes to the end of the channel's range.
 """
 
 from __future__ import annotations
@@ -236,35 +237,23 @@ def _coordinate_ascent(
     return lo, hi, best
 
 
-def _place(
-    values: NDArray[np.float64], bound: float, side: str, integer: bool, rng: tuple[float, float]
-) -> float:
-    """Move a bound from a data value to the middle of the gap to the next excluded value."""
-    if side == "lo":
-        below = values[values < bound]
-        if below.size == 0:
-            return rng[0]
-        prev = float(below.max())
-        if integer:
-            return float(math.floor(prev) + 1)
-        mid = 0.5 * (prev + bound)
-        for d in (3, 4, 5, 6, 8, 10, 12):
-            r = round(mid, d)
-            if prev < r <= bound:
-                return r
-        return bound
-    above = values[values > bound]
-    if above.size == 0:
-        return rng[1]
-    nxt = float(above.min())
+def _between(inc: float, exc: float | None, integer: bool, end: float) -> float:
+    """A bound that keeps data value ``inc`` and drops its excluded neighbour ``exc``.
+
+    Midway between them, with as few decimals as keep it strictly between (3 first, as the
+    Color Thresholder prints); ``end`` (the channel's range end) when nothing is excluded.
+    """
+    if exc is None:
+        return end
     if integer:
-        return float(math.ceil(nxt) - 1)
-    mid = 0.5 * (bound + nxt)
-    for d in (3, 4, 5, 6, 8, 10, 12):
+        return float(math.floor(exc) + 1) if exc < inc else float(math.ceil(exc) - 1)
+    mid = 0.5 * (inc + exc)
+    lo_side = exc < inc
+    for d in (3, 4, 5, 6, 8, 10, 12, 15):
         r = round(mid, d)
-        if bound <= r < nxt:
+        if (exc < r <= inc) if lo_side else (inc <= r < exc):
             return r
-    return bound
+    return inc
 
 
 @dataclass(frozen=True)
@@ -299,14 +288,17 @@ def fit_space(
     v = convert(data.colours, space).astype(np.float64)
     pos = data.pos.astype(np.float64)
     neg = data.neg.astype(np.float64)
-    shift = 0.0
+    shift = 0
     if space == "hsv":
-        # Fit hue on the circle: cut it in the middle of the widest hue gap of the positives.
-        hp = np.unique(v[data.pos > 0, 0])
-        gaps = np.diff(np.concatenate([hp, [hp[0] + 1.0]]))
-        j = int(np.argmax(gaps))
-        shift = float((hp[j] + gaps[j] / 2.0) % 1.0) if hp.size > 1 else 0.0
-        v[:, 0] = (v[:, 0] - shift) % 1.0
+        # Fit hue on the circle: work on the ranks of the distinct hue values (exact, no float
+        # rounding), rotated so the cut falls in the widest hue gap between positive colours.
+        uh, hrank = np.unique(v[:, 0], return_inverse=True)
+        pr = np.unique(hrank[data.pos > 0])
+        if pr.size > 1:
+            gaps = np.diff(np.concatenate([uh[pr], [uh[pr[0]] + 1.0]]))
+            j = int(np.argmax(gaps))
+            shift = int(pr[j] + 1) % uh.size
+        v[:, 0] = (hrank - shift) % uh.size
     ispos = data.pos > 0
     best: tuple[float, NDArray[np.float64], NDArray[np.float64]] | None = None
     for qlo, qhi in percentiles:
@@ -319,26 +311,41 @@ def fit_space(
     _, lo, hi = best
     integer = space in INTEGER_SPACES
     rngs = CHANNEL_RANGES[space]
-    lo_p = [_place(v[:, c], float(lo[c]), "lo", integer, rngs[c]) for c in range(3)]
-    hi_p = [_place(v[:, c], float(hi[c]), "hi", integer, rngs[c]) for c in range(3)]
+    lo_p = [float(x) for x in lo]
+    hi_p = [float(x) for x in hi]
     wrap = False
-    if space == "hsv" and shift:
-        full = lo_p[0] <= rngs[0][0] and hi_p[0] >= rngs[0][1]
-        if full:
-            lo_p[0], hi_p[0] = 0.0, 1.0
-        else:
-            a = round((lo_p[0] + shift) % 1.0, 12)
-            b = round((hi_p[0] + shift) % 1.0, 12)
-            a3, b3 = round(a, 3), round(b, 3)
-            lo_p[0], hi_p[0] = a, b
-            # Keep 3 decimals when rounding leaves the training mask unchanged (checked below).
-            wrap = a > b
-            trial = _mk(name or space, space, [a3, *lo_p[1:]], [b3, *hi_p[1:]], a3 > b3, provenance)
-            exact = _mk(name or space, space, lo_p, hi_p, wrap, provenance)
-            if trial is not None and exact is not None and evaluate(trial, data) == evaluate(exact, data):
-                return trial
-            if exact is not None:
-                return exact
+    h0 = convert(data.colours, "hsv")[:, 0] if space == "hsv" else None
+    passes = [(v[:, c] >= lo[c]) & (v[:, c] <= hi[c]) for c in range(3)]
+    # Open each bound into the gap to the nearest excluded colour, one channel at a time: only
+    # colours admitted by the other two channels (as already opened) are decided by this one, so
+    # the selected training colours never change.
+    for c in range(3):
+        others = passes[(c + 1) % 3] & passes[(c + 2) % 3]
+        if h0 is not None and c == 0:
+            # Hue was fitted on ranks: place its bounds between the original hue values.
+            arc = others & passes[0]
+            a0, b0 = float(h0[v[:, 0] == lo[0]][0]), float(h0[v[:, 0] == hi[0]][0])
+            hv = h0[others & ~arc]
+            if a0 <= b0:  # the arc does not cross hue 0
+                below, above = hv[hv < a0], hv[hv > b0]
+                lo_p[0] = _between(a0, float(below.max()) if below.size else None, False, 0.0)
+                hi_p[0] = _between(b0, float(above.min()) if above.size else None, False, 1.0)
+            elif hv.size == 0:  # through red, nothing excluded: the whole circle
+                lo_p[0], hi_p[0] = 0.0, 1.0
+            else:  # through red: the excluded hues all lie in (b0, a0)
+                lo_p[0] = _between(a0, float(hv.max()), False, 0.0)
+                hi_p[0] = _between(b0, float(hv.min()), False, 1.0)
+                wrap = True
+            if wrap:
+                passes[0] = (h0 >= lo_p[0]) | (h0 <= hi_p[0])
+            else:
+                passes[0] = (h0 >= lo_p[0]) & (h0 <= hi_p[0])
+            continue
+        vc = v[others, c]
+        below, above = vc[vc < lo[c]], vc[vc > hi[c]]
+        lo_p[c] = _between(float(lo[c]), float(below.max()) if below.size else None, integer, rngs[c][0])
+        hi_p[c] = _between(float(hi[c]), float(above.min()) if above.size else None, integer, rngs[c][1])
+        passes[c] = (v[:, c] >= lo_p[c]) & (v[:, c] <= hi_p[c])
     ts = _mk(name or space, space, lo_p, hi_p, wrap, provenance)
     assert ts is not None
     return ts

@@ -35,7 +35,7 @@ LUT_VERSION: Final = 1
 N_COLOURS: Final = 1 << 24
 _CHUNK: Final = 1 << 20
 _MEMO_MAX: Final = 4
-_memo: OrderedDict[str, NDArray[np.uint8]] = OrderedDict()
+_memo: OrderedDict[str, tuple[tuple[str, ...], NDArray[np.uint8]]] = OrderedDict()
 _memo_lock = threading.Lock()
 
 
@@ -164,20 +164,33 @@ def get_lut(
 ) -> NDArray[np.uint8]:
     """The table for ``sets``: from memory, else the disk cache, else built (and cached)."""
     key = lut_key(sets)
+    set_keys = tuple(s.key() for s in sets)
     with _memo_lock:
         hit = _memo.get(key)
         if hit is not None:
             _memo.move_to_end(key)
-            return hit
-    path = _cache_file(Path(cache_dir) if cache_dir is not None else default_cache_dir(), key)
-    lut = _load_cached(path, key) if use_cache else None
+            return hit[1]
+        # A table already in memory that holds all these sets (e.g. lab out of the paper's
+        # four): re-pack its bits instead of rebuilding.
+        for keys, table in reversed(_memo.values()):
+            if all(k in keys for k in set_keys):
+                lut = np.zeros(N_COLOURS, dtype=np.uint8)
+                for i, k in enumerate(set_keys):
+                    j = keys.index(k)
+                    lut |= ((table >> np.uint8(j)) & np.uint8(1)) << np.uint8(i)
+                break
+        else:
+            lut = None
     if lut is None:
-        lut = build_lut(sets, progress=progress)
-        if use_cache:
-            _store_cached(path, key, lut)
+        path = _cache_file(Path(cache_dir) if cache_dir is not None else default_cache_dir(), key)
+        lut = _load_cached(path, key) if use_cache else None
+        if lut is None:
+            lut = build_lut(sets, progress=progress)
+            if use_cache:
+                _store_cached(path, key, lut)
     lut.setflags(write=False)
     with _memo_lock:
-        _memo[key] = lut
+        _memo[key] = (set_keys, lut)
         while len(_memo) > _MEMO_MAX:
             _memo.popitem(last=False)
     return lut
