@@ -566,6 +566,13 @@ def test_tarspot_reader_reads_the_writer_output(recording: Path, tmp_path: Path)
     assert off[0] == pytest.approx(START_UTC - 1.4, abs=2e-3)
     np.testing.assert_allclose(off[1:], START_UTC, atol=2e-3)
 
+    from tarspot.video.info import describe_video
+
+    info = describe_video(recording)
+    assert info["camera"]["model"] == "HERO8 Black"
+    assert info["camera"]["firmware"] == "HD8.01.02.50.00"
+    assert info["frames"] == N_FRAMES
+
     first = tmp_path / "GH010003.MP4"
     write_recording(first, chapter_s=1.0)
     video = open_video(first)
