@@ -162,12 +162,21 @@ def _iso(unix_s: float) -> str:
 
 
 def _lowpass(x: FloatArray, fs: float, fc: float) -> FloatArray:
-    if len(x) < 16 or fc >= 0.45 * fs:
-        return x
-    from scipy.signal import butter, sosfiltfilt
+    """Zero-phase low-pass along axis 0: the magnitude of a 2nd-order Butterworth applied forward
+    and backward (what ``filtfilt`` does), in the frequency domain with reflected padding.
 
-    sos = butter(2, fc / (fs / 2.0), output="sos")
-    y: FloatArray = sosfiltfilt(sos, x, axis=0)
+    Done with numpy's FFT rather than ``scipy.signal``, whose import alone costs seconds.
+    """
+    n = len(x)
+    if n < 16 or fc >= 0.45 * fs:
+        return x
+    pad = min(n - 1, int(3.0 * fs / fc))
+    xp = np.pad(x, [(pad, pad)] + [(0, 0)] * (x.ndim - 1), mode="reflect")
+    f = np.fft.rfftfreq(len(xp), 1.0 / fs)
+    h = 1.0 / (1.0 + (f / fc) ** 4)  # |H|^2 of a 2nd-order Butterworth
+    spec = np.fft.rfft(xp, axis=0)
+    spec *= h.reshape((-1,) + (1,) * (x.ndim - 1))
+    y: FloatArray = np.fft.irfft(spec, n=len(xp), axis=0)[pad : pad + n]
     return y
 
 
@@ -208,14 +217,13 @@ def _ncc_lags(
     x: FloatArray, y: FloatArray, lag_lo: int, lag_hi: int, min_overlap: int
 ) -> tuple[NDArray[np.int64], FloatArray]:
     """Pearson correlation of x[i] with y[i+L] over their overlap, for integer lags L."""
-    from scipy.signal import correlate
-
     n, m = len(x), len(y)
-    full = correlate(y, x, mode="full", method="fft")  # index L + n - 1
     lags = np.arange(max(lag_lo, -(n - 1)), min(lag_hi, m - 1) + 1)
     if len(lags) == 0:
         return lags, np.zeros(0)
-    sxy = full[lags + n - 1]
+    nfft = 1 << int(math.ceil(math.log2(n + m)))
+    full = np.fft.irfft(np.fft.rfft(y, nfft) * np.conj(np.fft.rfft(x, nfft)), nfft)
+    sxy = full[lags % nfft]  # sum_i x[i] y[i + L]
     cx = np.concatenate([[0.0], np.cumsum(x)])
     cxx = np.concatenate([[0.0], np.cumsum(x * x)])
     cy = np.concatenate([[0.0], np.cumsum(y)])
@@ -557,22 +565,32 @@ def _rate_align(
             energy = float(np.mean(np.sum((ww - ww.mean(axis=0)) ** 2, axis=1)))
             if energy < 1e-4:
                 continue
-            costs = np.empty(len(deltas))
-            for i, dlt in enumerate(deltas):
-                la = log_at(a_cur * tt + b_cur + dlt)
+            base_t = a_cur * tt + b_cur
+
+            def cost(dlt: float, base_t: FloatArray = base_t, ww: FloatArray = ww) -> float:
+                la = log_at(base_t + dlt)
                 good = np.isfinite(la).all(axis=1)
-                costs[i] = (
-                    np.mean(np.sum((ww[good] - la[good]) ** 2, axis=1))
-                    if good.sum() > 20
-                    else np.inf
-                )
+                if good.sum() <= 20:
+                    return math.inf
+                return float(np.mean(np.sum((ww[good] - la[good]) ** 2, axis=1)))
+
+            # Coarse-to-fine: 4 ms steps over the window (pass 1 only), then 1 ms around the best.
+            if _pass == 0:
+                c4 = np.array([cost(d) for d in deltas[::4]])
+                centre = float(deltas[::4][int(np.argmin(c4))])
+            else:
+                centre = 0.0
+            local = np.round(np.arange(centre - 0.006, centre + 0.0065, step), 6)
+            costs = np.array([cost(d) for d in local])
             i = int(np.argmin(costs))
             if not np.isfinite(costs[i]) or i == 0 or i == len(costs) - 1:
                 continue
+            if abs(local[i]) >= half - step:
+                continue  # the minimum is at the search edge: not a real optimum
             off = _parabola(costs[i - 1], costs[i], costs[i + 1])
             curv = (costs[i - 1] - 2 * costs[i] + costs[i + 1]) / step**2
             tm = 0.5 * (s0 + s1)
-            lag_abs = (a_cur - 1.0) * tm + b_cur + deltas[i] + off * step  # t_log - t_video at tm
+            lag_abs = (a_cur - 1.0) * tm + b_cur + local[i] + off * step  # t_log - t_video at tm
             sigma = math.sqrt(
                 max(costs[i], 1e-12) / max(curv, 1e-12) / max(sel.sum() / fs_f * fcf, 1.0)
             )
