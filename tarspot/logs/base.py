@@ -125,6 +125,44 @@ def wrap_pi(a: np.ndarray) -> np.ndarray:
     return (np.asarray(a, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
 
 
+def interp_to(
+    t: np.ndarray, ts: np.ndarray, v: np.ndarray, *, circular: bool = False
+) -> np.ndarray:
+    """Values of the series (ts, v) at times t: exact samples where t hits one, else linear
+    between the two neighbours (on the circle if ``circular``); NaN outside the series and where
+    a neighbour is NaN (NaN means "not controlled / not logged", never filled in)."""
+    t = np.asarray(t, dtype=np.float64)
+    ts = np.asarray(ts, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    out = np.full(len(t), np.nan)
+    if len(ts) == 0 or len(t) == 0:
+        return out
+    if len(ts) == len(t) and np.array_equal(ts, t):
+        return v.copy()
+    keep = np.isfinite(ts)
+    ts, v = ts[keep], v[keep]
+    if len(ts) == 0:
+        return out
+    if not np.all(ts[1:] >= ts[:-1]):
+        order = np.argsort(ts, kind="stable")
+        ts, v = ts[order], v[order]
+    i = np.searchsorted(ts, t, side="left")
+    ic = np.clip(i, 0, len(ts) - 1)
+    inside = (t >= ts[0]) & (t <= ts[-1])
+    exact = inside & (ts[ic] == t)
+    out[exact] = v[ic[exact]]
+    between = inside & ~exact
+    if between.any():
+        hi = i[between]
+        lo = hi - 1
+        frac = (t[between] - ts[lo]) / (ts[hi] - ts[lo])
+        if circular:
+            out[between] = wrap_pi(v[lo] + frac * wrap_pi(v[hi] - v[lo]))
+        else:
+            out[between] = v[lo] + frac * (v[hi] - v[lo])
+    return out
+
+
 # ---------------------------------------------------------------------- quiet third parties
 _QUIET_LOCK = threading.Lock()
 

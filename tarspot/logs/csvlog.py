@@ -121,16 +121,21 @@ def read_csv(path: Path, *, progress: ProgressFn | None = None) -> Flight:
     t = pd.to_numeric(df[tcol], errors="coerce").to_numpy(np.float64) * TIME_COLUMNS[tcol.lower()]
     # a file cut mid-line leaves a short last row: drop it and say so
     truncated = False
+    bytes_read = size
     with open(path, "rb") as fh:
         fh.seek(max(0, size - 1))
         if size and fh.read(1) not in (b"\n", b"\r"):
             truncated = len(df) > 0
+            fh.seek(max(0, size - 65536))
+            tail = fh.read()
+            bytes_read = size - len(tail) + tail.rfind(b"\n") + 1 if b"\n" in tail else 0
     n_rows = len(df)
     if truncated:
         df = df.iloc[:-1]
         t = t[:-1]
         warnings.append(
-            f"file ends mid-line (cut log?): dropped the last, incomplete row of {n_rows}"
+            f"file ends mid-line (cut log?): read {bytes_read} of {size} bytes; "
+            f"dropped the incomplete last of {n_rows} rows"
         )
     columns: dict[str, dict[str, np.ndarray]] = {}
     unknown: list[str] = []
@@ -191,7 +196,7 @@ def read_csv(path: Path, *, progress: ProgressFn | None = None) -> Flight:
         warnings=tuple(warnings),
         n_messages=int(len(df)),
         truncated=truncated,
-        bytes_read=size,
+        bytes_read=bytes_read,
         bytes_total=size,
         extra={
             "params": dict(m.get("params", {})) if isinstance(m.get("params"), dict) else {},

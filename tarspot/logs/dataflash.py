@@ -28,6 +28,7 @@ from tarspot.logs.base import (
     gather_rows,
     gps_to_utc,
     interleave,
+    interp_to,
     log,
     quiet_stdio,
     records_from_struct,
@@ -453,28 +454,6 @@ def _g(tab: dict[str, np.ndarray], *names: str, scale: float = 1.0) -> np.ndarra
     return np.full(len(first), np.nan)
 
 
-def _interp_to(
-    t: np.ndarray, ts: np.ndarray, v: np.ndarray, *, circular: bool = False
-) -> np.ndarray:
-    if len(ts) == 0:
-        return np.full(len(t), np.nan)
-    if len(ts) == len(t) and np.array_equal(ts, t):
-        return v
-    ok = np.isfinite(v) & np.isfinite(ts)
-    if ok.sum() < 1:
-        return np.full(len(t), np.nan)
-    ts, v = ts[ok], v[ok]
-    order = np.argsort(ts, kind="stable")
-    ts, v = ts[order], v[order]
-    if circular:
-        r = np.interp(t, ts, np.unwrap(v))
-        r = wrap_pi(r)
-    else:
-        r = np.interp(t, ts, v)
-    tol = 0.5
-    return np.where((t >= ts[0] - tol) & (t <= ts[-1] + tol), r, np.nan)
-
-
 _FW_RE = re.compile(r"(Ardu\w+|Copter|Plane|Rover|Sub|Blimp|AntennaTracker)\b.*V?\d+\.\d+", re.I)
 
 
@@ -518,15 +497,13 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
         for a, key in (("N", "north_m"), ("E", "east_m"), ("D", "down_m")):
             got = psc[a]
             vals[key] = (
-                _interp_to(t, got[0], _g(got[1], "P" + a)) if got else np.full(len(t), np.nan)
+                interp_to(t, got[0], _g(got[1], "P" + a)) if got else np.full(len(t), np.nan)
             )
         streams["position"] = frame(t, **vals)
         vel = {}
         for a, key in (("N", "vn_m_s"), ("E", "ve_m_s"), ("D", "vd_m_s")):
             got = psc[a]
-            vel[key] = (
-                _interp_to(t, got[0], _g(got[1], "V" + a)) if got else np.full(len(t), np.nan)
-            )
+            vel[key] = interp_to(t, got[0], _g(got[1], "V" + a)) if got else np.full(len(t), np.nan)
         streams["velocity"] = frame(t, **vel)
         src["position"] = "PSCN/PSCE/PSCD"
     if "position" not in streams:
@@ -548,9 +525,7 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
         sp = {}
         for a, key in (("N", "north_m"), ("E", "east_m"), ("D", "down_m")):
             got = psc[a]
-            sp[key] = (
-                _interp_to(t, got[0], _g(got[1], "TP" + a)) if got else np.full(len(t), np.nan)
-            )
+            sp[key] = interp_to(t, got[0], _g(got[1], "TP" + a)) if got else np.full(len(t), np.nan)
         streams["setpoints"] = frame(t, **sp)
         src["setpoints"] = "PSCN/PSCE/PSCD"
     else:
@@ -587,7 +562,7 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
         if "setpoints" in streams and "DesYaw" in tab:
             spf = streams["setpoints"]
             streams["setpoints"] = spf.assign(
-                yaw_rad=_interp_to(
+                yaw_rad=interp_to(
                     spf["t_s"].to_numpy(), t, wrap_pi(np.radians(tab["DesYaw"])), circular=True
                 )
             )
@@ -631,7 +606,7 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
         src["rates"] = "RATE"
         ctun = timed("CTUN")
         thr = (
-            _interp_to(t, ctun[0], _g(ctun[1], "ThO", "ThOut")) if ctun else np.full(len(t), np.nan)
+            interp_to(t, ctun[0], _g(ctun[1], "ThO", "ThOut")) if ctun else np.full(len(t), np.nan)
         )
         if "ROut" in tab:
             streams["controls"] = frame(
@@ -826,9 +801,9 @@ def _pwm_range(params: dict[str, float]) -> tuple[float, float]:
 
 def _origin_from_pos(position: pd.DataFrame, glob: pd.DataFrame) -> Origin | None:
     t = glob["t_s"].to_numpy()
-    n = _interp_to(t, position["t_s"].to_numpy(), position["north_m"].to_numpy())
-    e = _interp_to(t, position["t_s"].to_numpy(), position["east_m"].to_numpy())
-    d = _interp_to(t, position["t_s"].to_numpy(), position["down_m"].to_numpy())
+    n = interp_to(t, position["t_s"].to_numpy(), position["north_m"].to_numpy())
+    e = interp_to(t, position["t_s"].to_numpy(), position["east_m"].to_numpy())
+    d = interp_to(t, position["t_s"].to_numpy(), position["down_m"].to_numpy())
     lat = glob["lat_deg"].to_numpy()
     lon = glob["lon_deg"].to_numpy()
     alt = glob["alt_m"].to_numpy()
@@ -1046,7 +1021,7 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
     if flight.has("attitude"):
         ta = att["t_s"].to_numpy()
         des_yaw = (
-            _interp_to(ta, sp["t_s"].to_numpy(), col(sp, "yaw_rad"), circular=True)
+            interp_to(ta, sp["t_s"].to_numpy(), col(sp, "yaw_rad"), circular=True)
             if flight.has("setpoints")
             else np.full(len(ta), np.nan)
         )
@@ -1069,7 +1044,7 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
         c = flight.controls
         tc = c["t_s"].to_numpy()
         outs = {
-            k: _interp_to(tr, tc, col(c, s))
+            k: interp_to(tr, tc, col(c, s))
             for k, s in (("ROut", "roll"), ("POut", "pitch"), ("YOut", "yaw"))
         }
         data.append(
@@ -1101,14 +1076,14 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
                 ABst=0.0,
                 ThO=col(c, "thrust"),
                 ThH=np.nan,
-                DAlt=-_interp_to(tc, sp["t_s"].to_numpy(), col(sp, "down_m")),
-                Alt=-_interp_to(tc, pos["t_s"].to_numpy(), col(pos, "down_m")),
+                DAlt=-interp_to(tc, sp["t_s"].to_numpy(), col(sp, "down_m")),
+                Alt=-interp_to(tc, pos["t_s"].to_numpy(), col(pos, "down_m")),
                 BAlt=np.nan,
                 DSAlt=np.nan,
                 SAlt=np.nan,
                 TAlt=np.nan,
                 DCRt=0.0,
-                CRt=-_interp_to(tc, vel["t_s"].to_numpy(), col(vel, "vd_m_s")) * 100.0,
+                CRt=-interp_to(tc, vel["t_s"].to_numpy(), col(vel, "vd_m_s")) * 100.0,
             )
         )
     if flight.has("setpoints"):
@@ -1126,10 +1101,10 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
                     **{
                         "DP" + a: tp,
                         "TP" + a: tp,
-                        "P" + a: _interp_to(ts, pos["t_s"].to_numpy(), col(pos, key)),
+                        "P" + a: interp_to(ts, pos["t_s"].to_numpy(), col(pos, key)),
                         "DV" + a: np.nan,
                         "TV" + a: np.nan,
-                        "V" + a: _interp_to(ts, vel["t_s"].to_numpy(), col(vel, vkey)),
+                        "V" + a: interp_to(ts, vel["t_s"].to_numpy(), col(vel, vkey)),
                         "DA" + a: np.nan,
                         "TA" + a: np.nan,
                         "A" + a: np.nan,
@@ -1140,17 +1115,17 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
         tp = pos["t_s"].to_numpy()
         ta = att["t_s"].to_numpy()
         tv = vel["t_s"].to_numpy()
-        vd = _interp_to(tp, tv, col(vel, "vd_m_s"))
+        vd = interp_to(tp, tv, col(vel, "vd_m_s"))
         data.append(
             _Msg(
                 "XKF1",
                 tp,
                 C=0,
-                Roll=np.degrees(_interp_to(tp, ta, col(att, "roll_rad"))),
-                Pitch=np.degrees(_interp_to(tp, ta, col(att, "pitch_rad"))),
-                Yaw=np.degrees(_interp_to(tp, ta, col(att, "yaw_rad"), circular=True)) % 360.0,
-                VN=_interp_to(tp, tv, col(vel, "vn_m_s")),
-                VE=_interp_to(tp, tv, col(vel, "ve_m_s")),
+                Roll=np.degrees(interp_to(tp, ta, col(att, "roll_rad"))),
+                Pitch=np.degrees(interp_to(tp, ta, col(att, "pitch_rad"))),
+                Yaw=np.degrees(interp_to(tp, ta, col(att, "yaw_rad"), circular=True)) % 360.0,
+                VN=interp_to(tp, tv, col(vel, "vn_m_s")),
+                VE=interp_to(tp, tv, col(vel, "ve_m_s")),
                 VD=vd,
                 dPD=vd,
                 PN=col(pos, "north_m"),
@@ -1212,9 +1187,9 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
             Alt=alt,
             RelAlt=rel,
             GPSAlt=alt,
-            R=np.degrees(_interp_to(tt, att["t_s"].to_numpy(), col(att, "roll_rad"))),
-            P=np.degrees(_interp_to(tt, att["t_s"].to_numpy(), col(att, "pitch_rad"))),
-            Y=np.degrees(_interp_to(tt, att["t_s"].to_numpy(), col(att, "yaw_rad"), circular=True))
+            R=np.degrees(interp_to(tt, att["t_s"].to_numpy(), col(att, "roll_rad"))),
+            P=np.degrees(interp_to(tt, att["t_s"].to_numpy(), col(att, "pitch_rad"))),
+            Y=np.degrees(interp_to(tt, att["t_s"].to_numpy(), col(att, "yaw_rad"), circular=True))
             % 360.0,
         )
         data.append(_Msg("TRIG", tt, **base))

@@ -8,6 +8,7 @@ the streaming reader, so a file cut mid-chunk still yields every complete record
 
 from __future__ import annotations
 
+import heapq
 import io
 import json
 from collections.abc import Iterator
@@ -181,105 +182,105 @@ def _stream_schema(name: str, columns: list[str]) -> dict[str, Any]:
     }
 
 
-def encode_messages(
-    flight: Flight, *, tarspot_channels: bool = True
-) -> Iterator[tuple[str, str, dict[str, Any], int, bytes]]:
-    """Yield (topic, schema name, schema, log_time_ns, json bytes) for every message, per topic."""
-    fix_rows: list[tuple[str, pd.DataFrame]] = []
+Msg = tuple[str, str, dict[str, Any], int, bytes]
+
+
+def _fix_msgs(topic: str, df: pd.DataFrame) -> Iterator[Msg]:
+    t = df["t_s"].to_numpy()
+    ns, stamp = _stamps(t)
+    hd = df["hdop"].to_numpy() if "hdop" in df else np.full(len(df), np.nan)
+    var = np.where(np.isfinite(hd), (hd * 2.5) ** 2, 0.0)
+    cov_type = 1 if "hdop" in df else 0
+    la = _nums(df["lat_deg"].to_numpy())
+    lo = _nums(df["lon_deg"].to_numpy())
+    al = _nums(df["alt_m"].to_numpy())
+    va = _nums(var)
+    sname = "foxglove.LocationFix"
+    schema = FOXGLOVE_SCHEMAS[sname]
+    for i in range(len(df)):
+        cov = f"[{va[i]},0,0,0,{va[i]},0,0,0,{va[i]}]"
+        s = (
+            f'{{"timestamp":{stamp[i]},"frame_id":"gnss","latitude":{la[i]},"longitude":{lo[i]},'
+            f'"altitude":{al[i]},"position_covariance":{cov},"position_covariance_type":{cov_type}}}'
+        )
+        yield topic, sname, schema, ns[i], s.encode()
+
+
+def _pose_msgs(flight: Flight, kind: str) -> Iterator[Msg]:
+    pos = flight.position
+    t = pos["t_s"].to_numpy()
+    if flight.has("attitude"):
+        att = flight.at("attitude", t, columns=["roll_rad", "pitch_rad", "yaw_rad"])
+        qw, qx, qy, qz = ned_frd_to_enu_flu(
+            att["roll_rad"].to_numpy(), att["pitch_rad"].to_numpy(), att["yaw_rad"].to_numpy()
+        )
+        ok = np.isfinite(qw)
+        qw, qx, qy, qz = (
+            np.where(ok, a, d) for a, d in ((qw, 1.0), (qx, 0.0), (qy, 0.0), (qz, 0.0))
+        )
+    else:
+        qw, qx, qy, qz = np.ones(len(t)), np.zeros(len(t)), np.zeros(len(t)), np.zeros(len(t))
+    ns, stamp = _stamps(t)
+    x = _nums(pos["east_m"].to_numpy())
+    y = _nums(pos["north_m"].to_numpy())
+    z = _nums(-pos["down_m"].to_numpy())
+    w_, x_, y_, z_ = _nums(qw), _nums(qx), _nums(qy), _nums(qz)
+    sname = "foxglove.PoseInFrame" if kind == "pose" else "foxglove.FrameTransform"
+    schema = FOXGLOVE_SCHEMAS[sname]
+    for i in range(len(t)):
+        p = f'{{"x":{x[i]},"y":{y[i]},"z":{z[i]}}}'
+        q = f'{{"x":{x_[i]},"y":{y_[i]},"z":{z_[i]},"w":{w_[i]}}}'
+        if kind == "pose":
+            s = (
+                f'{{"timestamp":{stamp[i]},"frame_id":"{LOCAL_FRAME}",'
+                f'"pose":{{"position":{p},"orientation":{q}}}}}'
+            )
+            yield "/pose", sname, schema, ns[i], s.encode()
+        else:
+            s = (
+                f'{{"timestamp":{stamp[i]},"parent_frame_id":"{LOCAL_FRAME}",'
+                f'"child_frame_id":"{BODY_FRAME}","translation":{p},"rotation":{q}}}'
+            )
+            yield "/tf", sname, schema, ns[i], s.encode()
+
+
+def _stream_msgs(name: str, df: pd.DataFrame) -> Iterator[Msg]:
+    cols = [c for c in df.columns if pd.api.types.is_numeric_dtype(df[c])]
+    if "t_s" not in cols:
+        return
+    schema = _stream_schema(name, cols)
+    sname = f"tarspot.{name}"
+    ns, _ = _stamps(df["t_s"].to_numpy())
+    strs = [_nums(df[c].to_numpy()) for c in cols]
+    keys = [json.dumps(c) for c in cols]
+    topic = f"/tarspot/{name}"
+    for i in range(len(df)):
+        body = ",".join(f"{k}:{s[i]}" for k, s in zip(keys, strs))
+        yield topic, sname, schema, ns[i], ("{" + body + "}").encode()
+
+
+def encode_messages(flight: Flight, *, tarspot_channels: bool = True) -> Iterator[Msg]:
+    """Yield (topic, schema name, schema, log_time_ns, json bytes) for every message.
+
+    Messages of all topics are merged in ``log_time`` order (as a recorder writes them), so a
+    file cut at any point holds a time prefix of every topic.
+    """
+    gens: list[Iterator[Msg]] = []
     if flight.has("gps"):
         g = flight.gps
         g = g[np.isfinite(g["lat_deg"].to_numpy()) & np.isfinite(g["lon_deg"].to_numpy())]
-        fix_rows.append(("/gps", g))
+        gens.append(_fix_msgs("/gps", g))
     if flight.has("global_position"):
-        fix_rows.append(("/global_position", flight.global_position))
-    for topic, df in fix_rows:
-        t = df["t_s"].to_numpy()
-        ns, stamp = _stamps(t)
-        hd = df["hdop"].to_numpy() if "hdop" in df else np.full(len(df), np.nan)
-        var = np.where(np.isfinite(hd), (hd * 2.5) ** 2, 0.0)
-        cov_type = 1 if "hdop" in df else 0
-        la, lo, al, va = (
-            _nums(df["lat_deg"].to_numpy()),
-            _nums(df["lon_deg"].to_numpy()),
-            _nums(df["alt_m"].to_numpy()),
-            _nums(var),
-        )
-        sname = "foxglove.LocationFix"
-        for i in range(len(df)):
-            cov = f"[{va[i]},0,0,0,{va[i]},0,0,0,{va[i]}]"
-            s = (
-                f'{{"timestamp":{stamp[i]},"frame_id":"gnss","latitude":{la[i]},"longitude":{lo[i]},'
-                f'"altitude":{al[i]},"position_covariance":{cov},"position_covariance_type":{cov_type}}}'
-            )
-            yield topic, sname, FOXGLOVE_SCHEMAS[sname], ns[i], s.encode()
+        gens.append(_fix_msgs("/global_position", flight.global_position))
     if flight.has("position"):
-        pos = flight.position
-        t = pos["t_s"].to_numpy()
-        att = (
-            flight.at("attitude", t, columns=["roll_rad", "pitch_rad", "yaw_rad"])
-            if flight.has("attitude")
-            else None
-        )
-        if att is not None:
-            qw, qx, qy, qz = ned_frd_to_enu_flu(
-                att["roll_rad"].to_numpy(), att["pitch_rad"].to_numpy(), att["yaw_rad"].to_numpy()
-            )
-            ok = np.isfinite(qw)
-            qw, qx, qy, qz = (
-                np.where(ok, a, d) for a, d in ((qw, 1.0), (qx, 0.0), (qy, 0.0), (qz, 0.0))
-            )
-        else:
-            qw, qx, qy, qz = np.ones(len(t)), np.zeros(len(t)), np.zeros(len(t)), np.zeros(len(t))
-        ns, stamp = _stamps(t)
-        x, y, z = (
-            _nums(pos["east_m"].to_numpy()),
-            _nums(pos["north_m"].to_numpy()),
-            _nums(-pos["down_m"].to_numpy()),
-        )
-        w_, x_, y_, z_ = _nums(qw), _nums(qx), _nums(qy), _nums(qz)
-        for i in range(len(t)):
-            p = f'{{"x":{x[i]},"y":{y[i]},"z":{z[i]}}}'
-            q = f'{{"x":{x_[i]},"y":{y_[i]},"z":{z_[i]},"w":{w_[i]}}}'
-            s1 = f'{{"timestamp":{stamp[i]},"frame_id":"{LOCAL_FRAME}","pose":{{"position":{p},"orientation":{q}}}}}'
-            yield (
-                "/pose",
-                "foxglove.PoseInFrame",
-                FOXGLOVE_SCHEMAS["foxglove.PoseInFrame"],
-                ns[i],
-                s1.encode(),
-            )
-        for i in range(len(t)):
-            p = f'{{"x":{x[i]},"y":{y[i]},"z":{z[i]}}}'
-            q = f'{{"x":{x_[i]},"y":{y_[i]},"z":{z_[i]},"w":{w_[i]}}}'
-            s2 = (
-                f'{{"timestamp":{stamp[i]},"parent_frame_id":"{LOCAL_FRAME}","child_frame_id":"{BODY_FRAME}",'
-                f'"translation":{p},"rotation":{q}}}'
-            )
-            yield (
-                "/tf",
-                "foxglove.FrameTransform",
-                FOXGLOVE_SCHEMAS["foxglove.FrameTransform"],
-                ns[i],
-                s2.encode(),
-            )
-    if not tarspot_channels:
-        return
-    for name in STREAMS:
-        df = flight.stream(name)
-        if len(df) == 0:
-            continue
-        cols = [c for c in df.columns if pd.api.types.is_numeric_dtype(df[c])]
-        if "t_s" not in cols:
-            continue
-        schema = _stream_schema(name, cols)
-        sname = f"tarspot.{name}"
-        t = df["t_s"].to_numpy()
-        ns, _ = _stamps(t)
-        strs = [_nums(df[c].to_numpy()) for c in cols]
-        keys = [json.dumps(c) for c in cols]
-        for i in range(len(df)):
-            body = ",".join(f"{k}:{s[i]}" for k, s in zip(keys, strs))
-            yield f"/tarspot/{name}", sname, schema, ns[i], ("{" + body + "}").encode()
+        gens.append(_pose_msgs(flight, "pose"))
+        gens.append(_pose_msgs(flight, "tf"))
+    if tarspot_channels:
+        for name in STREAMS:
+            df = flight.stream(name)
+            if len(df):
+                gens.append(_stream_msgs(name, df))
+    return heapq.merge(*gens, key=lambda m: m[3])
 
 
 def _meta_record(flight: Flight) -> dict[str, str]:

@@ -20,6 +20,7 @@ from tarspot.logs.base import (
     finish_flight,
     frame,
     interleave,
+    interp_to,
     log,
     quat_to_euler,
     quiet_stdio,
@@ -277,13 +278,7 @@ def _flight_from_ulog(ulog: Any, path: Path, scan: tuple[int, int, int]) -> Flig
         th = _pick(ds, "vehicle_thrust_setpoint")
         thrust = np.full(len(t), np.nan)
         if th is not None:
-            tt = _t(th)
-            v = -_f(th, "xyz[2]")
-            thrust = (
-                np.interp(t, tt, v)
-                if len(tt) > 1 and not np.array_equal(tt, t)
-                else (v if len(tt) == len(t) else thrust)
-            )
+            thrust = interp_to(t, _t(th), -_f(th, "xyz[2]"))
         streams["controls"] = frame(
             t, roll=_f(tq, "xyz[0]"), pitch=_f(tq, "xyz[1]"), yaw=_f(tq, "xyz[2]"), thrust=thrust
         )
@@ -523,8 +518,6 @@ def _topics(flight: Flight) -> list[_Topic]:
     out: list[_Topic] = []
     o = flight.origin
     pos, vel, att = flight.position, flight.velocity, flight.attitude
-    from tarspot.logs.dataflash import _interp_to
-
     if flight.has("position"):
         t = pos["t_s"].to_numpy()
         tv = vel["t_s"].to_numpy()
@@ -567,10 +560,10 @@ def _topics(flight: Flight) -> list[_Topic]:
                     "x": col(pos, "north_m"),
                     "y": col(pos, "east_m"),
                     "z": col(pos, "down_m"),
-                    "vx": _interp_to(t, tv, col(vel, "vn_m_s")),
-                    "vy": _interp_to(t, tv, col(vel, "ve_m_s")),
-                    "vz": _interp_to(t, tv, col(vel, "vd_m_s")),
-                    "heading": _interp_to(
+                    "vx": interp_to(t, tv, col(vel, "vn_m_s")),
+                    "vy": interp_to(t, tv, col(vel, "ve_m_s")),
+                    "vz": interp_to(t, tv, col(vel, "vd_m_s")),
+                    "heading": interp_to(
                         t, att["t_s"].to_numpy(), col(att, "yaw_rad"), circular=True
                     ),
                     "eph": 0.5,
@@ -879,9 +872,9 @@ def _topics(flight: Flight) -> list[_Topic]:
         tr = flight.triggers
         t = tr["t_s"].to_numpy()
         w, x, y, z = euler_to_quat(
-            _interp_to(t, att["t_s"].to_numpy(), col(att, "roll_rad")),
-            _interp_to(t, att["t_s"].to_numpy(), col(att, "pitch_rad")),
-            _interp_to(t, att["t_s"].to_numpy(), col(att, "yaw_rad"), circular=True),
+            interp_to(t, att["t_s"].to_numpy(), col(att, "roll_rad")),
+            interp_to(t, att["t_s"].to_numpy(), col(att, "pitch_rad")),
+            interp_to(t, att["t_s"].to_numpy(), col(att, "yaw_rad"), circular=True),
         )
         utc = col(tr, "utc_s")
         ground = col(tr, "alt_m") - (o.alt_m if o is not None else np.nan)
