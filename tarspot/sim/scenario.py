@@ -86,7 +86,7 @@ class OriginConfig:
     def __post_init__(self) -> None:
         if not -85 <= self.lat_deg <= 85 or not -180 <= self.lon_deg <= 180:
             raise InputError("origin: lat_deg must be within -85..85 and lon_deg -180..180")
-        self.utc_start_s  # validates
+        _ = self.utc_start_s  # validates the time string
 
     @property
     def utc_start_s(self) -> float:
@@ -255,7 +255,7 @@ def _build(cls: type, data: Any, source: str, prefix: str) -> Any:
     for k in data:
         if k not in known:
             raise InputError(
-                f"{source}: unknown key {prefix}{k!r} (known: {', '.join(sorted(known))})"
+                f"{source}: unknown key '{prefix}{k}' (known: {', '.join(sorted(known))})"
             )
     kwargs: dict[str, Any] = {}
     for k, v in data.items():
