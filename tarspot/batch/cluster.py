@@ -76,7 +76,11 @@ def scheduler_from_env() -> str | None:
     return str(addr) if addr else None
 
 
-def _dashboard_url(client: Any) -> str | None:
+def _dashboard_url(client: Any, *, local: bool) -> str | None:
+    # Without bokeh a local scheduler still serves /health and /metrics on "dashboard": not a
+    # dashboard a user can open. A remote scheduler's own installation is unknown: trust it.
+    if local and importlib.util.find_spec("bokeh") is None:
+        return None
     try:
         services = client.scheduler_info().get("services", {}) or {}
     except Exception:  # pragma: no cover - scheduler vanished
@@ -110,7 +114,7 @@ def open_client(
         Attach to this scheduler (``tcp://host:8786``). Default: ``DASK_SCHEDULER_ADDRESS`` / the
         dask config key ``scheduler-address``; with neither, a LocalCluster is started.
     dashboard : bool
-        Serve the dashboard from a LocalCluster (on a free port) when bokeh is installed.
+        Serve the dashboard of a LocalCluster on a free port (a usable page needs bokeh).
     memory_limit
         Per-worker memory limit of a LocalCluster (dask's syntax, ``"auto"`` splits RAM).
     connect_timeout_s, wait_for_workers_s : float
@@ -150,13 +154,13 @@ def open_client(
     n = default_workers() if workers is None else int(workers)
     if n < 1:
         raise InputError(f"--workers must be at least 1, got {n}")
-    has_bokeh = importlib.util.find_spec("bokeh") is not None
     cluster = LocalCluster(
         n_workers=n,
         threads_per_worker=1,
         processes=True,
         host="127.0.0.1",
-        dashboard_address=":0" if (dashboard and has_bokeh) else None,
+        # a free port: several batches (or test processes) on one machine must not collide
+        dashboard_address=":0" if dashboard else None,
         memory_limit=memory_limit,
         scheduler_port=0,
     )
@@ -177,5 +181,5 @@ def _info(client: Any, *, address: str, local: bool) -> ClusterInfo:
         local=local,
         n_workers=len(nthreads),
         n_threads=int(sum(nthreads.values())),
-        dashboard=_dashboard_url(client),
+        dashboard=_dashboard_url(client, local=local),
     )

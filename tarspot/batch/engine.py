@@ -248,7 +248,7 @@ def run_batch(
                 _reduce_task, name, deps, str(out / "fields" / field_dir_name(name)),
                 force=overwrite, key=key, pure=False)
         by_future = {f.key: fid for fid, f in flight_futures.items()}
-        for fut in as_completed(list(flight_futures.values())):
+        for fut in as_completed(list(flight_futures.values()), loop=client.loop):
             fid = by_future[fut.key]
             try:
                 o = fut.result()

@@ -46,6 +46,18 @@ def _parse_options(pairs: tuple[str, ...]) -> dict[str, str]:
     return out
 
 
+def _quiet_dask(verbose: int) -> None:
+    """Dask logs cluster start/stop at INFO through its own handlers: keep that for -vv."""
+    import logging
+
+    level = logging.INFO if verbose >= 2 else (logging.WARNING if verbose == 1 else logging.ERROR)
+    for name in ("distributed", "dask", "tornado", "bokeh"):
+        logging.getLogger(name).setLevel(level)
+    for name in list(logging.root.manager.loggerDict):
+        if name.startswith(("distributed.", "dask.")):
+            logging.getLogger(name).setLevel(level)
+
+
 class _StatusLine:
     """Renders :class:`tarspot.batch.BatchStatus` through a ProgressBar on stderr."""
 
@@ -114,6 +126,7 @@ def command(manifest: Path, out_dir: Path | None, workers: int | None, scheduler
     from tarspot.batch.manifest import read_manifest
 
     verb = verbosity()
+    _quiet_dask(verb.verbose)
     m = read_manifest(manifest, defaults=_parse_options(options))
     out = out_dir if out_dir is not None else Path("tarspot-out") / manifest.stem
     line = _StatusLine(verb.progress)

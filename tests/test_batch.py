@@ -1,0 +1,217 @@
+"""``tarspot batch`` end to end: real flights (real DataFlash log + H.264 video) through the real
+``pipeline.analyze`` on a 2-worker LocalCluster: a broken flight, field merges, reruns, batch ==
+analyze, and a split video."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+from test_analyze_support import build_survey
+
+from tarspot.batch.manifest import read_manifest
+from tarspot.pipeline import OUTPUT_FILES, AnalyzeOptions, analyze
+
+SAME_FILES = ("suspects.geojson", "grid.geojson", "track.geojson", "footprints.geojson",
+              "suspects.csv", "detections.csv", "frames.csv", "suspects.kml")
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory) -> dict[str, Any]:
+    root = tmp_path_factory.mktemp("batch_flights")
+    (root / "s1").mkdir()
+    (root / "s2").mkdir()
+    s1 = build_survey(root / "s1", duration_s=16.0, seed=3)
+    s2 = build_survey(root / "s2", duration_s=16.0, seed=5)
+    (root / "broken.bin").write_bytes(b"\x00\x01 definitely not a flight log")
+    (root / "season.csv").write_text(
+        "id,video,log,field,date,sync,time_offset_s\n"
+        "f1,s1/flight.mp4,s1/flight.bin,north,2026-06-12,manual,5.0\n"
+        "f2,s2/flight.mp4,s2/flight.bin,north,2026-06-12,manual,5.0\n"
+        "f3,s1/flight.mp4,broken.bin,south,2026-06-12,manual,5.0\n",
+        encoding="utf-8",
+    )
+    return {"root": root, "s1": s1, "s2": s2, "manifest": root / "season.csv"}
+
+
+@pytest.fixture(scope="module")
+def client():
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def batch(flights: dict[str, Any], client: Any, tmp_path_factory) -> dict[str, Any]:
+    from tarspot.batch.engine import run_batch
+
+    out = tmp_path_factory.mktemp("batch_out") / "season"
+    man = read_manifest(flights["manifest"])
+    seen: list[Any] = []
+    res = run_batch(man, out, client=client, on_status=lambda s: seen.append(
+        (s.flights_finished, s.frames_done, s.frames_total)))
+    return {"out": out, "result": res, "manifest": man, "status": seen}
+
+
+def _grid_sum(path: Path, key: str) -> float:
+    fc = json.loads(path.read_text())
+    return float(sum(f["properties"][key] for f in fc["features"]))
+
+
+def test_two_complete_one_failure_and_field_merge(batch: dict[str, Any]) -> None:
+    out, res = batch["out"], batch["result"]
+    assert [(o.flight_id, o.status) for o in res.flights] == [
+        ("f1", "done"), ("f2", "done"), ("f3", "failed")]
+    f3 = res.flights[2]
+    assert "broken.bin" in f3.error and f3.error_type == "FormatError"
+    for fid in ("f1", "f2"):
+        d = out / "flights" / fid
+        assert all((d / n).is_file() for n in OUTPUT_FILES)
+        assert not (d / ".tarspot-checkpoint").exists()
+    # progress: every flight accounted for, all frames of both good flights counted
+    last = batch["status"][-1]
+    assert last[0] == 3 and last[1] == last[2] > 0
+
+    # both flights saw the same ten plants: one field suspect per plant, seen by both flights
+    f1 = pd.read_csv(out / "flights" / "f1" / "suspects.csv")
+    f2 = pd.read_csv(out / "flights" / "f2" / "suspects.csv")
+    field = pd.read_csv(out / "fields" / "north" / "2026-06-12" / "suspects.csv")
+    assert len(field) <= len(f1) + len(f2)
+    both = field[field["n_flights"] == 2]
+    assert len(both) >= 0.8 * min(len(f1), len(f2))
+    assert set(both["flights"]) == {"f1;f2"}
+    assert (field["n_hits"].sum()) == (f1["n_hits"].sum() + f2["n_hits"].sum())
+    # each field suspect lies between (within the sigma of) the flights' suspects it merged
+    from tarspot.geo.earth import metres_per_degree
+
+    mlat, mlon = metres_per_degree(float(field["lat"].mean()))
+    allf = pd.concat([f1, f2])
+    for _, r in both.iterrows():
+        d = np.hypot((allf["lat"] - r["lat"]) * mlat, (allf["lon"] - r["lon"]) * mlon)
+        assert np.sort(d.to_numpy())[1] <= r["sigma_m"]
+
+    # the field grid conserves the area observed and dry over both flights
+    g = out / "fields" / "north" / "2026-06-12" / "grid.geojson"
+    for key in ("observed_m2", "dry_m2"):
+        flights_sum = sum(_grid_sum(out / "flights" / f / "grid.geojson", key) for f in ("f1", "f2"))
+        assert _grid_sum(g, key) == pytest.approx(flights_sum, rel=1e-6)
+    season = pd.read_csv(out / "season.csv")
+    north = season[season["field"] == "north"].iloc[0]
+    cells = json.loads(g.read_text())["features"]
+    assert north["cells"] == len(cells)
+    assert north["cells_sev1"] + north["cells_sev2"] + north["cells_sev3"] == sum(
+        1 for c in cells if c["properties"]["severity"] >= 1)
+    assert north["suspects"] == len(field) and north["flights"] == 2
+    assert season[season["field"] == "south"].iloc[0]["failed_flights"] == 1
+    html = (out / "report.html").read_text()
+    assert 'href="flights/f1/report.html"' in html and "broken.bin" in html
+
+
+def test_rerun_does_no_work_twice(batch: dict[str, Any], client: Any) -> None:
+    from tarspot.batch.engine import run_batch
+
+    out = batch["out"]
+    before = {p: p.stat().st_mtime_ns for p in (out / "flights").rglob("*") if p.is_file()}
+    fields_before = {p: p.stat().st_mtime_ns for p in (out / "fields").rglob("*") if p.is_file()}
+    res = run_batch(batch["manifest"], out, client=client)
+    assert [o.status for o in res.flights] == ["skipped", "skipped", "failed"]
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    north = {p: t for p, t in fields_before.items() if "north" in p.parts}
+    assert {p: p.stat().st_mtime_ns for p in north} == north
+    assert [f.status for f in res.fields] == ["skipped", "skipped"]  # f3 failed the same way
+
+
+def test_batch_of_one_flight_equals_analyze(flights: dict[str, Any], batch: dict[str, Any],
+                                            tmp_path: Path) -> None:
+    s1 = flights["s1"]
+    direct = analyze(s1.video, s1.log, AnalyzeOptions(out_dir=str(tmp_path / "a"), sync="manual",
+                                                      time_offset_s=5.0))
+    bdir = batch["out"] / "flights" / "f1"
+    for name in SAME_FILES:
+        assert (bdir / name).read_bytes() == (direct.out_dir / name).read_bytes(), name
+    qa = json.loads((direct.out_dir / "quality.json").read_text())
+    qb = json.loads((bdir / "quality.json").read_text())
+    assert qa["quality"] == qb["quality"] and qa["tables"] == qb["tables"]
+    rec = json.loads((bdir / "flight.json").read_text())
+    assert rec["summary"]["suspects"] == direct.summary["suspects"]
+
+
+def test_split_video_matches_unsplit(flights: dict[str, Any], batch: dict[str, Any], client: Any,
+                                     tmp_path: Path) -> None:
+    from tarspot.batch.engine import run_batch
+
+    man = read_manifest(flights["manifest"])
+    man = type(man)(path=man.path, flights=man.flights[:1])
+    res = run_batch(man, tmp_path / "split", client=client, split_s=6.0)
+    (o,) = res.flights
+    assert o.status == "done", o.error
+    d = tmp_path / "split" / "flights" / "f1"
+    assert all((d / n).is_file() for n in OUTPUT_FILES)
+    assert not (d / "segments").exists()
+    whole = batch["out"] / "flights" / "f1"
+    fa, fb = pd.read_csv(whole / "frames.csv"), pd.read_csv(d / "frames.csv")
+    # the same candidate frames, in order, each analyzed once
+    assert fa["frame_index"].tolist() == fb["frame_index"].tolist()
+    assert (fa["status"] != fb["status"]).sum() <= 0.1 * len(fa)  # thinning bins at 2 boundaries
+    sa, sb = pd.read_csv(whole / "suspects.csv"), pd.read_csv(d / "suspects.csv")
+    assert abs(len(sa) - len(sb)) <= 1
+    from tarspot.geo.earth import metres_per_degree
+
+    mlat, mlon = metres_per_degree(float(sa["lat"].mean()))
+    for _, r in sa.iterrows():
+        dist = np.hypot((sb["lat"] - r["lat"]) * mlat, (sb["lon"] - r["lon"]) * mlon)
+        assert dist.min() < 0.5
+
+
+def test_cli_attaches_via_env_json_summary_and_exit_code(
+        flights: dict[str, Any], batch: dict[str, Any], client: Any) -> None:
+    # a rerun through the CLI attached to the running cluster by DASK_SCHEDULER_ADDRESS: complete
+    # flights are skipped, the broken one fails again -> exit code 2, JSON summary on stdout
+    env = dict(os.environ, DASK_SCHEDULER_ADDRESS=client.scheduler.address)
+    r = subprocess.run(
+        [sys.executable, "-m", "tarspot", "batch", str(flights["manifest"]),
+         "--out", str(batch["out"]), "--json"],
+        capture_output=True, text=True, timeout=120, env=env,
+    )
+    assert r.returncode == 2, r.stderr
+    doc = json.loads(r.stdout)
+    assert (doc["done"], doc["skipped"], doc["failed"]) == (0, 2, 1)
+    assert doc["failures"][0]["flight_id"] == "f3"
+    assert "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith("tarspot: error: 1 of 3 flights failed")
+    assert doc["cluster"]["address"] == client.scheduler.address and not doc["cluster"]["local"]
+
+
+def test_open_client_attaches_to_a_scheduler(client: Any) -> None:
+    from tarspot.batch.cluster import open_client
+    from tarspot.errors import InputError
+
+    with open_client(scheduler=client.scheduler.address) as (c, info):
+        assert not info.local and info.n_workers == 2 and info.address == client.scheduler.address
+        assert c.submit(sum, [1, 2], pure=False).result() == 3
+    with pytest.raises(InputError, match="--workers starts a local cluster"):
+        with open_client(scheduler=client.scheduler.address, workers=2):
+            pass
+    with pytest.raises(InputError, match="cannot reach the Dask scheduler"):
+        with open_client(scheduler="tcp://127.0.0.1:1", connect_timeout_s=1.0):
+            pass
+
+
+def test_single_flight_paths_do_not_import_dask() -> None:
+    code = (
+        "import sys\nimport tarspot.pipeline, tarspot.cli.analyze\n"
+        "from tarspot.cli.main import main\n"
+        "try:\n    main(['analyze', '--help'])\nexcept SystemExit:\n    pass\n"
+        "print([m for m in ('dask', 'distributed') if m in sys.modules])\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout + r.stderr
