@@ -215,6 +215,7 @@ def _lookup_numpy(image: NDArray[np.uint8], lut: NDArray[np.uint8]) -> NDArray[n
 
 
 _numba_kernel = None
+_numba_split = None
 _numba_failed = False
 
 
@@ -236,10 +237,26 @@ def _get_numba_kernel():  # type: ignore[no-untyped-def]
                     )
                     out[i, j] = lut[k]
 
+        def split_kernel(img, lut, out):  # type: ignore[no-untyped-def]
+            n, h, w = out.shape
+            for i in prange(h):
+                for j in range(w):
+                    k = (
+                        np.int64(img[i, j, 0])
+                        | (np.int64(img[i, j, 1]) << 8)
+                        | (np.int64(img[i, j, 2]) << 16)
+                    )
+                    v = lut[k]
+                    for b in range(n):
+                        out[b, i, j] = (v >> b) & 1
+
+        global _numba_split
         try:
             _numba_kernel = njit(parallel=True, nogil=True, cache=True)(kernel)
+            _numba_split = njit(parallel=True, nogil=True, cache=True)(split_kernel)
         except Exception:  # no writable cache location: compile without caching
             _numba_kernel = njit(parallel=True, nogil=True)(kernel)
+            _numba_split = njit(parallel=True, nogil=True)(split_kernel)
     except Exception as e:  # numba missing or broken: numpy path
         log.info("numba unavailable (%s); using the numpy LUT lookup", e)
         _numba_failed = True
@@ -260,6 +277,22 @@ def lookup(image: NDArray[np.uint8], lut: NDArray[np.uint8]) -> NDArray[np.uint8
             log.warning("numba LUT kernel failed (%s); falling back to numpy", e)
             _numba_failed = True
     return _lookup_numpy(img, lut)
+
+
+def lookup_masks(image: NDArray[np.uint8], lut: NDArray[np.uint8], n: int) -> NDArray[np.bool_]:
+    """Bits 0..n-1 of ``lut[key]`` per pixel as an (n, H, W) bool array, in one pass."""
+    global _numba_failed
+    img = _check_image(image)
+    if _get_numba_kernel() is not None and _numba_split is not None:
+        out = np.empty((n, *img.shape[:2]), dtype=np.bool_)
+        try:
+            _numba_split(img, lut, out.view(np.uint8))
+            return out
+        except Exception as e:  # pragma: no cover
+            log.warning("numba LUT kernel failed (%s); falling back to numpy", e)
+            _numba_failed = True
+    bits = _lookup_numpy(img, lut)
+    return np.stack([(bits & np.uint8(1 << i)) != 0 for i in range(n)])
 
 
 class LutSegmenter:
@@ -303,8 +336,9 @@ class LutSegmenter:
         return lookup(image, self.lut)
 
     def masks(self, image: NDArray[np.uint8]) -> dict[str, NDArray[np.bool_]]:
-        """``{name: (H, W) bool}`` for every set."""
-        return self.split(self.bits(image))
+        """``{name: (H, W) bool}`` for every set (views into one (n, H, W) array)."""
+        planes = lookup_masks(image, self.lut, len(self.names))
+        return {n: planes[i] for i, n in enumerate(self.names)}
 
     def split(self, bits: NDArray[np.uint8]) -> dict[str, NDArray[np.bool_]]:
         """Masks from a :meth:`bits` array."""
