@@ -728,6 +728,7 @@ def image_motion_rates(
     """
     import cv2
 
+    width = min(width, video.width) if video.width else width
     hfov = math.radians(hfov_deg or DEFAULT_HFOV_DEG)
     f_px = (width / 2.0) / math.tan(hfov / 2.0)
     t0 = video.start_s if t_start_s is None else t_start_s
@@ -745,7 +746,7 @@ def image_motion_rates(
         gray = cv2.cvtColor(fr.image, cv2.COLOR_RGB2GRAY)
         if prev_gray is not None and fr.t_s > prev_t:
             pts = cv2.goodFeaturesToTrack(
-                prev_gray, maxCorners=300, qualityLevel=0.01, minDistance=7
+                prev_gray, maxCorners=150, qualityLevel=0.01, minDistance=7
             )
             dt = fr.t_s - prev_t
             if pts is not None and len(pts) >= 8:
@@ -780,7 +781,7 @@ def align_flow(
     *,
     seed: Alignment | None = None,
     search_s: float | None = None,
-    max_duration_s: float = 90.0,
+    max_duration_s: float = 60.0,
     width: int = 320,
     hfov_deg: float | None = None,
     progress: ProgressFn | None = None,
