@@ -605,9 +605,12 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
         )
         src["rates"] = "RATE"
         ctun = timed("CTUN")
-        thr = (
-            interp_to(t, ctun[0], _g(ctun[1], "ThO", "ThOut")) if ctun else np.full(len(t), np.nan)
-        )
+        thr = np.full(len(t), np.nan)
+        if ctun:
+            ct = ctun[1]
+            # 4.x ThO is 0..1; 3.x ThrOut is an integer 0..1000
+            th = _g(ct, "ThO") if "ThO" in ct else _g(ct, "ThrOut", scale=1e-3)
+            thr = interp_to(t, ctun[0], th)
         if "ROut" in tab:
             streams["controls"] = frame(
                 t, roll=_g(tab, "ROut"), pitch=_g(tab, "POut"), yaw=_g(tab, "YOut"), thrust=thr
@@ -669,13 +672,21 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
     if rcou:
         t, tab = rcou
         lo, hi = _pwm_range(params)
-        chans = sorted((k for k in tab if re.fullmatch(r"C\d+", k)), key=lambda k: int(k[1:]))
-        used = [k for k in chans if np.nanmax(tab[k], initial=0) > 0]
+        # 4.x names the outputs C1..C14, 3.x Chan1..Chan8
+        chans: dict[int, np.ndarray] = {}
+        for k, v in tab.items():
+            mch = re.fullmatch(r"(?:C|Chan)(\d+)", k)
+            if mch:
+                chans[int(mch.group(1))] = np.asarray(v, dtype=np.float64)
+        used = [i for i in sorted(chans) if np.nanmax(chans[i], initial=0) > 0]
         if used:
-            last = int(used[-1][1:])
             cols = {
-                f"m{i}": np.clip((_g(tab, f"C{i}") - lo) / (hi - lo), 0.0, 1.0)
-                for i in range(1, last + 1)
+                f"m{i}": (
+                    np.clip((chans[i] - lo) / (hi - lo), 0.0, 1.0)
+                    if i in chans
+                    else np.full(len(t), np.nan)
+                )
+                for i in range(1, used[-1] + 1)
             }
             streams["actuators"] = frame(t, **cols)
 
@@ -685,9 +696,10 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
         if got:
             t, tab = got
             utc = gps_to_utc(_g(tab, "GPSWeek"), _g(tab, "GPSTime"))
+            seq = _g(tab, "Img") if "Img" in tab else np.arange(len(t), dtype=np.float64)
             streams["triggers"] = frame(
                 t,
-                seq=_g(tab, "Img", "I"),
+                seq=seq,
                 lat_deg=_g(tab, "Lat"),
                 lon_deg=_g(tab, "Lng"),
                 alt_m=_g(tab, "Alt"),
@@ -712,6 +724,13 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
         origin = _origin_from_pos(streams["position"], streams["global_position"])
         if origin is not None:
             warnings.append("no ORGN message: EKF origin recovered from POS and the local position")
+    if origin is None and "position" in streams and "gps" in streams:
+        origin = _origin_from_pos(streams["position"], streams["gps"])
+        if origin is not None:
+            warnings.append(
+                "no ORGN or POS message: EKF origin estimated from GPS fixes and the local "
+                "position (metre-level)"
+            )
 
     # -- metadata
     messages = [str(s) for s in (get("MSG") or {}).get("Message", [])]

@@ -55,12 +55,8 @@ TOPICS = (
 
 
 # ====================================================================== reading
-def _walk(buf: np.ndarray, start: int) -> tuple[int, int]:
+def _walk_py(buf: Any, start: int) -> tuple[int, int]:
     """Follow the ULog message chain from ``start``: (end of the last complete message, count)."""
-    return _walk_impl(buf, start)
-
-
-def _walk_py(buf: np.ndarray, start: int) -> tuple[int, int]:  # pragma: no cover - fallback
     n = len(buf)
     pos = start
     count = 0
@@ -73,12 +69,44 @@ def _walk_py(buf: np.ndarray, start: int) -> tuple[int, int]:  # pragma: no cove
     return pos, count
 
 
-try:
-    import numba
+def _walk_struct(buf: bytes | mmap.mmap, start: int) -> tuple[int, int]:
+    n = len(buf)
+    pos = start
+    count = 0
+    unpack = struct.unpack_from
+    while pos + 3 <= n:
+        (size,) = unpack("<H", buf, pos)
+        if pos + 3 + size > n:
+            break
+        pos += 3 + size
+        count += 1
+    return pos, count
 
-    _walk_impl: Any = numba.njit(cache=True, nogil=True)(_walk_py)
-except Exception:  # pragma: no cover - numba missing or broken
-    _walk_impl = _walk_py
+
+_walk_jit: Any = None
+#: above this size the chain walk is compiled with numba (its start-up cost pays off)
+JIT_WALK_BYTES = 32 * 1024 * 1024
+
+
+def _walk(mm: mmap.mmap, start: int) -> tuple[int, int]:
+    global _walk_jit
+    if len(mm) < JIT_WALK_BYTES:
+        return _walk_struct(mm, start)
+    if _walk_jit is None:
+        try:
+            import numba
+
+            _walk_jit = numba.njit(cache=True, nogil=True)(_walk_py)
+        except Exception:  # pragma: no cover - numba missing or broken
+            _walk_jit = False
+    if _walk_jit is False:  # pragma: no cover
+        return _walk_struct(mm, start)
+    buf = np.frombuffer(mm, dtype=np.uint8)
+    try:
+        end, count = _walk_jit(buf, start)
+    finally:
+        del buf
+    return int(end), int(count)
 
 
 def _scan(path: Path) -> tuple[int, int, int]:
@@ -87,11 +115,7 @@ def _scan(path: Path) -> tuple[int, int, int]:
     if size <= HEADER_SIZE:
         return size, size, 0
     with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-        buf = np.frombuffer(mm, dtype=np.uint8)
-        try:
-            end, count = _walk(buf, HEADER_SIZE)
-        finally:
-            del buf
+        end, count = _walk(mm, HEADER_SIZE)
     return int(end), size, int(count)
 
 
@@ -457,7 +481,7 @@ _ULOG_TYPES = {
 }
 
 
-class _Topic:
+class Topic:
     """One ULog topic: its format and a column per field (arrays expand to ``name[i]``)."""
 
     def __init__(
@@ -514,8 +538,8 @@ def _info(key: str, typ: str, value: bytes) -> bytes:
     return _msg(b"I", bytes([len(k)]) + k + value)
 
 
-def _topics(flight: Flight) -> list[_Topic]:
-    out: list[_Topic] = []
+def _topics(flight: Flight) -> list[Topic]:
+    out: list[Topic] = []
     o = flight.origin
     pos, vel, att = flight.position, flight.velocity, flight.attitude
     if flight.has("position"):
@@ -523,7 +547,7 @@ def _topics(flight: Flight) -> list[_Topic]:
         tv = vel["t_s"].to_numpy()
         has_o = o is not None
         out.append(
-            _Topic(
+            Topic(
                 "vehicle_local_position",
                 [
                     ("uint64_t", "timestamp", 0),
@@ -581,7 +605,7 @@ def _topics(flight: Flight) -> list[_Topic]:
         sp = flight.setpoints
         t = sp["t_s"].to_numpy()
         out.append(
-            _Topic(
+            Topic(
                 "vehicle_local_position_setpoint",
                 [("uint64_t", "timestamp", 0)]
                 + [("float", k, 0) for k in ("x", "y", "z", "vx", "vy", "vz")]
@@ -604,7 +628,7 @@ def _topics(flight: Flight) -> list[_Topic]:
         t = att["t_s"].to_numpy()
         w, x, y, z = euler_to_quat(col(att, "roll_rad"), col(att, "pitch_rad"), col(att, "yaw_rad"))
         out.append(
-            _Topic(
+            Topic(
                 "vehicle_attitude",
                 [
                     ("uint64_t", "timestamp", 0),
@@ -631,7 +655,7 @@ def _topics(flight: Flight) -> list[_Topic]:
         r = flight.rates
         t = r["t_s"].to_numpy()
         out.append(
-            _Topic(
+            Topic(
                 "vehicle_angular_velocity",
                 [
                     ("uint64_t", "timestamp", 0),
@@ -653,7 +677,7 @@ def _topics(flight: Flight) -> list[_Topic]:
         t = im["t_s"].to_numpy()
         dt_us = np.round(np.median(np.diff(t)) * 1e6) if len(t) > 2 else 0
         out.append(
-            _Topic(
+            Topic(
                 "sensor_combined",
                 [
                     ("uint64_t", "timestamp", 0),
@@ -685,7 +709,7 @@ def _topics(flight: Flight) -> list[_Topic]:
         t = g["t_s"].to_numpy()
         utc = col(g, "utc_s")
         out.append(
-            _Topic(
+            Topic(
                 "vehicle_gps_position",
                 [
                     ("uint64_t", "timestamp", 0),
@@ -742,7 +766,7 @@ def _topics(flight: Flight) -> list[_Topic]:
         gp = flight.global_position
         t = gp["t_s"].to_numpy()
         out.append(
-            _Topic(
+            Topic(
                 "vehicle_global_position",
                 [
                     ("uint64_t", "timestamp", 0),
@@ -782,7 +806,7 @@ def _topics(flight: Flight) -> list[_Topic]:
             home_alt = float(np.median(alt[ok] - rel[ok]))
             t0 = np.array([float(gp["t_s"].iloc[0])])
             out.append(
-                _Topic(
+                Topic(
                     "home_position",
                     [
                         ("uint64_t", "timestamp", 0),
@@ -816,7 +840,7 @@ def _topics(flight: Flight) -> list[_Topic]:
         c = flight.controls
         t = c["t_s"].to_numpy()
         out.append(
-            _Topic(
+            Topic(
                 "vehicle_torque_setpoint",
                 [
                     ("uint64_t", "timestamp", 0),
@@ -833,7 +857,7 @@ def _topics(flight: Flight) -> list[_Topic]:
             )
         )
         out.append(
-            _Topic(
+            Topic(
                 "vehicle_thrust_setpoint",
                 [
                     ("uint64_t", "timestamp", 0),
@@ -856,7 +880,7 @@ def _topics(flight: Flight) -> list[_Topic]:
         for k in actuator_columns(ac)[:12]:
             vals[f"control[{int(k[1:]) - 1}]"] = col(ac, k)
         out.append(
-            _Topic(
+            Topic(
                 "actuator_motors",
                 [
                     ("uint64_t", "timestamp", 0),
@@ -879,7 +903,7 @@ def _topics(flight: Flight) -> list[_Topic]:
         utc = col(tr, "utc_s")
         ground = col(tr, "alt_m") - (o.alt_m if o is not None else np.nan)
         out.append(
-            _Topic(
+            Topic(
                 "camera_capture",
                 [
                     ("uint64_t", "timestamp", 0),
@@ -921,39 +945,30 @@ def _release_int(firmware: str) -> int:
     return (a << 24) | (b << 16) | (c << 8) | 255
 
 
-def encode_ulog(flight: Flight) -> bytes:
-    """The bytes of a ULog file (format version 1) holding ``flight`` in PX4 topics."""
-    t0 = flight.time_span_s[0]
-    if not np.isfinite(t0):
-        raise InputError("flight has no samples to write")
-    if t0 < 0:
-        raise InputError(f"flight starts at t = {t0:.3f} s: ULog timestamps cannot be negative")
-    topics = [tp for tp in _topics(flight) if len(tp.t)]
-    head = bytearray(MAGIC + b"\x01" + struct.pack("<Q", int(round(t0 * 1e6))))
+def encode_topics(
+    topics: list[Topic],
+    *,
+    start_s: float,
+    info: dict[str, str | int] | None = None,
+    params: dict[str, Any] | None = None,
+) -> bytes:
+    """Low-level ULog encoder: the given topics (any PX4 layout), string/uint32 info, parameters.
+
+    Every topic becomes one ``F`` format, one ``A`` subscription (multi id 0) and its ``D``
+    messages, merged in timestamp order. No trailing padding is written (pyulog rejects it).
+    """
+    topics = [tp for tp in topics if len(tp.t)]
+    head = bytearray(MAGIC + b"\x01" + struct.pack("<Q", int(round(start_s * 1e6))))
     head += _msg(b"B", bytes(16) + struct.pack("<3Q", 0, 0, 0))
     for tp in topics:
         head += _msg(b"F", tp.format_str().encode())
-    sys_name = (
-        flight.meta.vehicle if flight.meta.autopilot == "px4" and flight.meta.vehicle else "PX4"
-    )
-    for key, val in (
-        ("sys_name", sys_name),
-        ("ver_hw", "TARSPOT_SIM"),
-        ("ver_sw", "tarspot"),
-        ("sys_os_name", "tarspot"),
-        ("sys_toolchain", "python"),
-    ):
-        b = val.encode()
-        head += _info(key, f"char[{len(b)}]", b)
-    head += _info(
-        "ver_sw_release", "uint32_t", struct.pack("<I", _release_int(flight.meta.firmware))
-    )
-    head += _info("time_ref_utc", "int32_t", struct.pack("<i", 0))
-    if flight.controls_unit and flight.controls_unit != "normalised" and flight.has("controls"):
-        b = flight.controls_unit.encode()
-        head += _info("tarspot_controls_unit", f"char[{len(b)}]", b)
-    params = flight.meta.extra.get("params", {}) if isinstance(flight.meta.extra, dict) else {}
-    for k, v in dict(params).items():
+    for key, val in (info or {}).items():
+        if isinstance(val, int):
+            head += _info(key, "uint32_t", struct.pack("<I", val & 0xFFFFFFFF))
+        else:
+            b = str(val).encode()
+            head += _info(key, f"char[{len(b)}]", b)
+    for k, v in (params or {}).items():
         key = str(k)[:16]
         if isinstance(v, (bool, np.bool_)):
             v = int(v)
@@ -976,6 +991,31 @@ def encode_ulog(flight: Flight) -> bytes:
         header = struct.pack("<HBH", size, ord("D"), msg_id)
         blocks.append((records_from_struct(header, arr), tp.t))
     return interleave(blocks, prefix=bytes(head))
+
+
+def encode_ulog(flight: Flight) -> bytes:
+    """The bytes of a ULog file (format version 1) holding ``flight`` in PX4 topics."""
+    t0 = flight.time_span_s[0]
+    if not np.isfinite(t0):
+        raise InputError("flight has no samples to write")
+    if t0 < 0:
+        raise InputError(f"flight starts at t = {t0:.3f} s: ULog timestamps cannot be negative")
+    sys_name = (
+        flight.meta.vehicle if flight.meta.autopilot == "px4" and flight.meta.vehicle else "PX4"
+    )
+    info: dict[str, str | int] = {
+        "sys_name": sys_name,
+        "ver_hw": "TARSPOT_SIM",
+        "ver_sw": "tarspot",
+        "sys_os_name": "tarspot",
+        "sys_toolchain": "python",
+        "ver_sw_release": _release_int(flight.meta.firmware),
+    }
+    if flight.controls_unit and flight.controls_unit != "normalised" and flight.has("controls"):
+        info["tarspot_controls_unit"] = flight.controls_unit
+    params = flight.meta.extra.get("params", {}) if isinstance(flight.meta.extra, dict) else {}
+    data = encode_topics(_topics(flight), start_s=float(t0), info=info, params=dict(params))
+    return data
 
 
 def write_ulog(flight: Flight, path: Path, *, overwrite: bool = True) -> Path:
