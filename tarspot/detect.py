@@ -252,9 +252,10 @@ def _default_project() -> ProjectFn:
 
 
 def _integral(mask: np.ndarray) -> np.ndarray:
-    ii = np.zeros((mask.shape[0] + 1, mask.shape[1] + 1), dtype=np.int64)
-    np.cumsum(np.cumsum(mask, axis=0, dtype=np.int64), axis=1, out=ii[1:, 1:])
-    return ii
+    """(H+1, W+1) summed-area table of a 0/1 mask (int32 is exact below 2**31 pixels)."""
+    import cv2
+
+    return cv2.integral(np.ascontiguousarray(mask, dtype=np.uint8), sdepth=cv2.CV_32S)
 
 
 def _box_sum(ii: np.ndarray, v0: Any, u0: Any, v1: Any, u1: Any) -> Any:

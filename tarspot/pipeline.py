@@ -79,7 +79,8 @@ class AnalyzeOptions:
     ``space`` the set (by colour space or set name) that drives the map. Georeferencing: ``camera``
     (``hero8-linear``, ``hero8-wide`` or a file), ``ground_alt_m`` (AMSL of the ground, else the
     log's relative altitude), ``canopy_height_m`` (target plane above ground), ``gps_sigma_m``
-    (None = from the fix type). Grid: ``cell_m`` and ``grid_align`` (``north``, ``track`` or an
+    (None = from the fix type). ``canopy_radius_m``: dry pixels count only within this distance of
+    green vegetation (the paper's thresholds also match bare soil and residue; 0 = everywhere). Grid: ``cell_m`` and ``grid_align`` (``north``, ``track`` or an
     azimuth in degrees). Quality: ``reference`` (``circle:...`` or CSV; None = logged setpoints).
     ``time_range_s``: analyze only this span of the video clock.
     """
@@ -106,6 +107,7 @@ class AnalyzeOptions:
     canopy_height_m: float = 0.0
     gps_sigma_m: float | None = None
     max_off_nadir_deg: float = 60.0
+    canopy_radius_m: float = 0.4
     cell_m: float = 5.0
     grid_align: str = "north"
     severity_limits: tuple[float, float, float] = (0.002, 0.01, 0.05)
@@ -136,6 +138,7 @@ class AnalyzeOptions:
             ("open_px", "--open", lambda v: v >= 0),
             ("thumbnails", "--thumbnails", lambda v: v >= 0),
             ("link_max_m", "--link-max", lambda v: v > 0),
+            ("canopy_radius_m", "--canopy-radius", lambda v: 0 <= v <= 10),
         ]
         for name, flag, ok in checks:
             v = getattr(self, name)
@@ -278,6 +281,8 @@ class FrameContext:
     open_px: int
     min_area_px: int
     max_off_nadir_deg: float
+    canopy_radius_m: float = 0.4
+    canopy_min_density: float = 0.15
     project: Callable[..., Any] | None = None
 
 
@@ -293,14 +298,36 @@ def process_frame(
 
     ``bits`` is the segmenter's (H, W) uint8 with bit i set for set ``ctx.set_names[i]``.
     """
-    from tarspot.color import frame_scores, postprocess, vegetation_mask
+    import cv2
 
-    masks = {n: (bits & np.uint8(1 << i)) != 0 for i, n in enumerate(ctx.set_names)}
-    veg = vegetation_mask(image)
-    raw = frame_scores(masks, vegetation=veg)
+    from tarspot.color import frame_scores, postprocess, vegetation_mask
+    from tarspot.color.segment import canopy_mask
+
+    # Vegetation (the costly part) on a 2x2-subsampled frame: scores are shares of the frame and
+    # the canopy neighbourhood is a dilation of metres, so half resolution loses nothing.
+    half = np.ascontiguousarray(image[::2, ::2])
+    veg = vegetation_mask(half)
+    h_full, w_full = bits.shape
+    if ctx.canopy_radius_m > 0:
+        gsd_half = 2.0 * max(pose.height_m, 0.1) / float(getattr(ctx.camera, "fx", 1000.0))
+        r = int(np.clip(round(ctx.canopy_radius_m / gsd_half), 1, 60))
+        # plant neighbourhood = where green covers >= 15 % of the surrounding disc-sized box:
+        # scattered weeds on soil do not qualify, the gaps between maize leaves do
+        density = cv2.boxFilter(veg.view(np.uint8).astype(np.float32), -1, (2 * r + 1, 2 * r + 1))
+        near = (density >= ctx.canopy_min_density) & canopy_mask(veg, radius_px=max(1, r // 2))
+        # Paper thresholds also match bare soil and residue: keep dry pixels in or beside plants.
+        near_full = cv2.resize(near.view(np.uint8), (w_full, h_full), interpolation=cv2.INTER_NEAREST)
+        bits = bits & (near_full * np.uint8(0xFF))
+        sub_bits = bits[::2, ::2]
+    else:
+        sub_bits = bits[::2, ::2]
+    sub_masks = {n: (sub_bits & np.uint8(1 << i)) != 0 for i, n in enumerate(ctx.set_names)}
+    raw = frame_scores(sub_masks, vegetation=veg)
     scores = {f"score_{n}": float(raw.get(f"{n}_veg_frac", raw[f"{n}_frac"])) for n in ctx.set_names}
     scores["veg_frac"] = float(np.count_nonzero(veg)) / veg.size
-    m = postprocess(masks[ctx.map_set], open_px=ctx.open_px, min_area_px=ctx.min_area_px)
+    k = ctx.set_names.index(ctx.map_set)
+    # Opening only: detect_frame drops blobs below min_area itself (one labelling pass, not two).
+    m = postprocess((bits & np.uint8(1 << k)) != 0, open_px=ctx.open_px, min_area_px=0)
     det = D.detect_frame(
         m,
         pose,
@@ -542,6 +569,7 @@ def analyze(
         open_px=opts.open_px,
         min_area_px=opts.min_area_px,
         max_off_nadir_deg=opts.max_off_nadir_deg,
+        canopy_radius_m=opts.canopy_radius_m,
     )
     thin = opts.thin_cell_m
     if thin is None:

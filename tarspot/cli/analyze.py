@@ -61,6 +61,8 @@ def _float_list(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--canopy-height", "canopy_height_m", type=float, default=0.0, show_default=True,
               help="Height of the target leaves above ground (m).")
 @click.option("--gps-sigma", "gps_sigma_m", type=float, help="GNSS error per axis (m) [default: from fix type, 1.27].")
+@click.option("--canopy-radius", "canopy_radius_m", type=float, default=0.4, show_default=True,
+              help="Count dry pixels only within this distance of green plants (m); 0 = everywhere.")
 @click.option("--max-off-nadir", "max_off_nadir_deg", type=float, default=60.0, show_default=True,
               help="Ignore blobs seen further than this from the vertical (deg).")
 @click.option("--cell", "cell_m", type=float, default=5.0, show_default=True, help="Severity grid cell (m).")
