@@ -305,9 +305,11 @@ class Flight:
         if len(gps):
             fix = gps["fix_type"].to_numpy(np.float64)
             good = fix >= 3
+            utc = pd.to_numeric(gps["utc_s"], errors="coerce").to_numpy(np.float64)
             gps_q = {
                 "fixes": int(len(gps)),
                 "fix3d_fraction": round(float(np.mean(good)), 4),
+                "time_locked_fraction": round(float(np.mean(np.isfinite(utc))), 4),
                 "hdop_median": _nanround(np.nanmedian(gps["hdop"].to_numpy(np.float64))),
                 "satellites_median": _nanround(
                     np.nanmedian(gps["satellites"].to_numpy(np.float64))
@@ -331,7 +333,17 @@ class Flight:
             "start_s": None if lo != lo else round(lo, 6),
             "duration_s": round(self.duration_s, 3),
             "utc_offset_s": self.utc_offset_s,
-            "start_utc": _iso_utc(lo + self.utc_offset_s) if self.utc_offset_s else None,
+            # "is not None": an offset of 0 is a log whose clock already is UTC (e.g. MCAP)
+            "start_utc": (
+                _iso_utc(lo + self.utc_offset_s)
+                if self.utc_offset_s is not None and lo == lo
+                else None
+            ),
+            "end_utc": (
+                _iso_utc(hi + self.utc_offset_s)
+                if self.utc_offset_s is not None and hi == hi
+                else None
+            ),
             "origin": dataclasses.asdict(self.origin) if self.origin else None,
             "streams": streams,
             "gps_quality": gps_q,
