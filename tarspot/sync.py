@@ -560,8 +560,10 @@ def _rate_align(
             sel = (tcf >= s0) & (tcf < s1)
             if sel.sum() < 50:
                 continue
-            tt = tcf[sel]
-            ww = wrot[sel]
+            # <= 3000 samples per window: the signals are low-passed well below the stride's Nyquist.
+            stride = max(1, int(sel.sum()) // 3000)
+            tt = tcf[sel][::stride]
+            ww = wrot[sel][::stride]
             energy = float(np.mean(np.sum((ww - ww.mean(axis=0)) ** 2, axis=1)))
             if energy < 1e-4:
                 continue
