@@ -517,3 +517,43 @@ def test_px4_old_field_names(truth: Flight, tmp_path: Path) -> None:
     np.testing.assert_allclose(got.triggers["utc_s"], truth.triggers["utc_s"], atol=1e-6)
     assert got.triggers["lat_deg"].isna().all()  # camera_trigger carries no position
     assert got.utc_offset_s == pytest.approx(truth.utc_offset_s, abs=1e-6)
+
+
+# ---------------------------------------------------------------------- ULog fast path == pyulog
+def _same_flight(a: Flight, b: Flight) -> None:
+    for name in a.streams():
+        x, y = a.stream(name), b.stream(name)
+        assert list(x.columns) == list(y.columns), name
+        np.testing.assert_array_equal(x.to_numpy(), y.to_numpy(), err_msg=name)
+    assert a.origin == b.origin and a.utc_offset_s == b.utc_offset_s
+    assert a.meta.truncated == b.meta.truncated and a.meta.bytes_read == b.meta.bytes_read
+
+
+def test_ulog_fast_path_equals_pyulog(truth: Flight, tmp_path: Path) -> None:
+    from tarspot.logs import write_flight
+    from tarspot.logs.ulog import read_ulog
+
+    p = write_flight(truth, tmp_path / "f.ulg")
+    data = p.read_bytes()
+    for cut in (len(data), len(data) * 2 // 3 + 1, 5000):
+        q = tmp_path / f"c{cut}.ulg"
+        q.write_bytes(data[:cut])
+        _same_flight(read_ulog(q, fast=True), read_ulog(q, fast=False))
+
+
+def test_ulog_corruption_falls_back_to_pyulog_resync(truth: Flight, tmp_path: Path) -> None:
+    from tarspot.logs import write_flight
+
+    p = write_flight(truth, tmp_path / "f.ulg")
+    data = bytearray(p.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 3000] = (
+        np.random.default_rng(0).integers(0, 256, 3000, dtype=np.uint8).tobytes()
+    )
+    q = tmp_path / "garbled.ulg"
+    q.write_bytes(bytes(data))
+    got = read_flight(q)
+    assert any("corruption" in w for w in got.meta.warnings)
+    full = read_flight(p)
+    assert 0.8 * len(full.position) <= len(got.position) < len(full.position)
+    assert got.position["t_s"].is_monotonic_increasing

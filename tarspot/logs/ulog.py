@@ -19,6 +19,7 @@ from tarspot.logs.base import (
     euler_to_quat,
     finish_flight,
     frame,
+    gather_rows,
     interleave,
     interp_to,
     log,
@@ -55,8 +56,16 @@ TOPICS = (
 
 
 # ====================================================================== reading
-def _walk_py(buf: Any, start: int) -> tuple[int, int]:
-    """Follow the ULog message chain from ``start``: (end of the last complete message, count)."""
+#: message types of ULog format version 1 (a walk meeting anything else has hit corruption)
+KNOWN_TYPES = frozenset(b"BFIMPQARDLCOS")
+
+
+def _walk_py(buf: Any, start: int, out_off: Any, out_typ: Any, fill: bool) -> tuple[int, int]:
+    """Follow the ULog message chain from ``start``.
+
+    Returns (end of the last complete message, message count); with ``fill`` also stores each
+    message's offset and type byte into ``out_off``/``out_typ`` (sized by a first, counting pass).
+    """
     n = len(buf)
     pos = start
     count = 0
@@ -64,31 +73,37 @@ def _walk_py(buf: Any, start: int) -> tuple[int, int]:
         size = int(buf[pos]) | (int(buf[pos + 1]) << 8)
         if pos + 3 + size > n:
             break
+        if fill:
+            out_off[count] = pos
+            out_typ[count] = buf[pos + 2]
         pos += 3 + size
         count += 1
     return pos, count
 
 
-def _walk_struct(buf: bytes | mmap.mmap, start: int) -> tuple[int, int]:
+def _walk_struct(buf: bytes | mmap.mmap, start: int) -> tuple[int, np.ndarray, np.ndarray]:
     n = len(buf)
     pos = start
-    count = 0
+    offs: list[int] = []
+    typs = bytearray()
     unpack = struct.unpack_from
     while pos + 3 <= n:
-        (size,) = unpack("<H", buf, pos)
+        size, typ = unpack("<HB", buf, pos)
         if pos + 3 + size > n:
             break
+        offs.append(pos)
+        typs.append(typ)
         pos += 3 + size
-        count += 1
-    return pos, count
+    return pos, np.array(offs, dtype=np.int64), np.frombuffer(bytes(typs), dtype=np.uint8)
 
 
 _walk_jit: Any = None
-#: above this size the chain walk is compiled with numba (its start-up cost pays off)
-JIT_WALK_BYTES = 32 * 1024 * 1024
+#: above this size the chain walk is compiled with numba (its start-up cost then pays off)
+JIT_WALK_BYTES = 24 * 1024 * 1024
 
 
-def _walk(mm: mmap.mmap, start: int) -> tuple[int, int]:
+def walk_messages(mm: mmap.mmap | bytes, start: int = 16) -> tuple[int, np.ndarray, np.ndarray]:
+    """(end of the last complete message, offsets, type bytes) of every message from ``start``."""
     global _walk_jit
     if len(mm) < JIT_WALK_BYTES:
         return _walk_struct(mm, start)
@@ -103,10 +118,15 @@ def _walk(mm: mmap.mmap, start: int) -> tuple[int, int]:
         return _walk_struct(mm, start)
     buf = np.frombuffer(mm, dtype=np.uint8)
     try:
-        end, count = _walk_jit(buf, start)
+        dummy_o = np.zeros(1, dtype=np.int64)
+        dummy_t = np.zeros(1, dtype=np.uint8)
+        _, count = _walk_jit(buf, start, dummy_o, dummy_t, False)
+        offs = np.empty(count, dtype=np.int64)
+        typs = np.empty(count, dtype=np.uint8)
+        end, _ = _walk_jit(buf, start, offs, typs, True)
     finally:
         del buf
-    return int(end), int(count)
+    return int(end), offs, typs
 
 
 def _scan(path: Path) -> tuple[int, int, int]:
@@ -115,8 +135,141 @@ def _scan(path: Path) -> tuple[int, int, int]:
     if size <= HEADER_SIZE:
         return size, size, 0
     with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
-        end, count = _walk(mm, HEADER_SIZE)
-    return int(end), size, int(count)
+        end, offs, _ = walk_messages(mm, HEADER_SIZE)
+    return int(end), size, len(offs)
+
+
+# ---------------------------------------------------------------------- fast data section
+_NP_TYPES = {
+    "int8_t": "i1",
+    "uint8_t": "u1",
+    "int16_t": "<i2",
+    "uint16_t": "<u2",
+    "int32_t": "<i4",
+    "uint32_t": "<u4",
+    "int64_t": "<i8",
+    "uint64_t": "<u8",
+    "float": "<f4",
+    "double": "<f8",
+    "bool": "u1",
+    "char": "i1",
+}
+
+
+def _flatten(formats: dict[str, Any], name: str, prefix: str = "") -> list[tuple[str, str]]:
+    """Flattened (field name, numpy type) of a ULog format, nested types expanded like pyulog
+    (``a[0]``, ``esc[1].rpm``), trailing padding removed."""
+    out: list[tuple[str, str]] = []
+    for typ, n, fname in formats[name].fields:
+        if typ in _NP_TYPES:
+            if n > 0:
+                out.extend((f"{prefix}{fname}[{i}]", _NP_TYPES[typ]) for i in range(n))
+            else:
+                out.append((prefix + fname, _NP_TYPES[typ]))
+        elif n > 0:
+            for i in range(n):
+                out.extend(_flatten(formats, typ, f"{prefix}{fname}[{i}]."))
+        else:
+            out.extend(_flatten(formats, typ, f"{prefix}{fname}."))
+    if not prefix:
+        while out and out[-1][0].startswith("_padding"):
+            out.pop()
+    return out
+
+
+class _Data:
+    def __init__(self, name: str, multi_id: int, data: dict[str, np.ndarray]) -> None:
+        self.name = name
+        self.multi_id = multi_id
+        self.data = data
+
+
+class _Logged:
+    def __init__(self, message: str) -> None:
+        self.message = message
+
+
+class _FastULog:
+    """The parts of ``pyulog.ULog`` tarspot uses, with the data section decoded by numpy.
+
+    Definitions (formats, info, initial parameters) come from pyulog (``parse_header_only``);
+    the message chain is walked once (numba for large files) and every needed topic's ``D``
+    messages are gathered into a structured array in one numpy operation.
+    """
+
+    file_corruption = False
+
+    def __init__(self, path: Path, header: Any, topics: tuple[str, ...]) -> None:
+        self.msg_info_dict = dict(header.msg_info_dict)
+        self.initial_parameters = dict(header.initial_parameters)
+        self.data_list: list[_Data] = []
+        self.dropouts: list[int] = []
+        self.logged_messages: list[_Logged] = []
+        formats = header.message_formats
+        with open(path, "rb") as fh, mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            end, offs, typs = walk_messages(mm, HEADER_SIZE)
+            self.end = end
+            self.count = len(offs)
+            if len(offs) and not np.isin(typs, np.frombuffer(bytes(KNOWN_TYPES), np.uint8)).all():
+                raise _NeedPyulog("unknown message type in the chain (corruption)")
+            if len(offs) and typs[0] == ord("B"):
+                b = mm[offs[0] + 3 : offs[0] + 3 + 40]
+                if len(b) >= 40 and any(struct.unpack_from("<3Q", b, 16)):
+                    raise _NeedPyulog("data appended after a crash")
+            buf = np.frombuffer(mm, dtype=np.uint8)
+            try:
+                self._decode(mm, buf, offs, typs, formats, topics)
+            finally:
+                del buf
+
+    def _decode(
+        self,
+        mm: Any,
+        buf: np.ndarray,
+        offs: np.ndarray,
+        typs: np.ndarray,
+        formats: dict[str, Any],
+        topics: tuple[str, ...],
+    ) -> None:
+        subs: dict[int, tuple[int, str]] = {}
+        for o in offs[typs == ord("A")].tolist():
+            (size,) = struct.unpack_from("<H", mm, o)
+            multi_id, msg_id = struct.unpack_from("<BH", mm, o + 3)
+            name = bytes(mm[o + 6 : o + 3 + size]).decode("utf-8", "replace")
+            subs[msg_id] = (multi_id, name)
+        for o in offs[typs == ord("L")].tolist()[:100]:
+            (size,) = struct.unpack_from("<H", mm, o)
+            self.logged_messages.append(
+                _Logged(bytes(mm[o + 12 : o + 3 + size]).decode("utf-8", "replace"))
+            )
+        self.dropouts = offs[typs == ord("O")].tolist()
+        d_offs = offs[typs == ord("D")]
+        if len(d_offs) == 0:
+            return
+        hdr = gather_rows(buf, d_offs, 0, 5)
+        sizes = hdr[:, 0].astype(np.int64) | (hdr[:, 1].astype(np.int64) << 8)
+        ids = hdr[:, 3].astype(np.int64) | (hdr[:, 4].astype(np.int64) << 8)
+        unknown = np.setdiff1d(np.unique(ids), np.array(list(subs), dtype=np.int64))
+        if len(unknown):
+            raise _NeedPyulog(f"data for unsubscribed message ids {unknown[:5].tolist()}")
+        for msg_id, (multi_id, name) in sorted(subs.items()):
+            if name not in topics or name not in formats:
+                continue
+            fields = _flatten(formats, name)
+            dt = np.dtype(fields)
+            sel = ids == msg_id
+            o = d_offs[sel]
+            ok = sizes[sel] - 2 >= dt.itemsize  # shorter is corrupt (pyulog skips them too)
+            if not ok.all():
+                self.file_corruption = True
+                o = o[ok]
+            rows = gather_rows(buf, o, 5, dt.itemsize)
+            arr = rows.view(dt).reshape(-1)
+            self.data_list.append(_Data(name, multi_id, {f: arr[f] for f in dt.names or ()}))
+
+
+class _NeedPyulog(Exception):
+    """The fast path met something only pyulog's full parser handles (corruption, appended data)."""
 
 
 def _datasets(ulog: Any) -> dict[str, list[Any]]:
@@ -434,8 +587,14 @@ def _release_str(v: Any) -> str:
     return f"v{major}.{minor}.{patch}{suffix}"
 
 
-def read_ulog(path: Path, *, progress: ProgressFn | None = None) -> Flight:
-    """Read a PX4 ULog (``.ulg``) into a :class:`Flight` with pyulog."""
+def read_ulog(path: Path, *, progress: ProgressFn | None = None, fast: bool = True) -> Flight:
+    """Read a PX4 ULog (``.ulg``) into a :class:`Flight`.
+
+    pyulog parses the definitions (formats, info, parameters); the data section is decoded by a
+    numpy fast path (``fast=True``) that gives pyulog's own arrays several times faster. Files the
+    fast path cannot take (corruption needing resynchronisation, data appended after a crash)
+    fall back to pyulog's full parser, as does ``fast=False``.
+    """
     from pyulog import ULog
 
     size = path.stat().st_size
@@ -443,14 +602,29 @@ def read_ulog(path: Path, *, progress: ProgressFn | None = None) -> Flight:
         raise FormatError(f"{path}: ULog too short ({size} bytes, header is {HEADER_SIZE})")
     if progress is not None:
         progress(0.0, float(size), "B")
-    try:
-        with quiet_stdio():
-            ulog = ULog(
-                str(path), message_name_filter_list=list(TOPICS), disable_str_exceptions=True
-            )
-    except Exception as e:  # pyulog raises ULogException, struct.error, IndexError, ...
-        raise FormatError(f"{path}: damaged ULog ({type(e).__name__}: {e})") from e
-    scan = _scan(path)
+    ulog: Any = None
+    scan: tuple[int, int, int] | None = None
+    if fast:
+        try:
+            with quiet_stdio():
+                header = ULog(str(path), parse_header_only=True, disable_str_exceptions=True)
+            ulog = _FastULog(path, header, TOPICS)
+            scan = (ulog.end, size, ulog.count)
+        except _NeedPyulog as e:
+            log.info("%s: %s; using pyulog's full parser", path.name, e)
+            ulog = None
+        except Exception as e:  # pyulog raises ULogException, struct.error, IndexError, ...
+            raise FormatError(f"{path}: damaged ULog ({type(e).__name__}: {e})") from e
+    if ulog is None:
+        try:
+            with quiet_stdio():
+                ulog = ULog(
+                    str(path), message_name_filter_list=list(TOPICS), disable_str_exceptions=True
+                )
+        except Exception as e:
+            raise FormatError(f"{path}: damaged ULog ({type(e).__name__}: {e})") from e
+        scan = _scan(path)
+    assert scan is not None
     try:
         flight = _flight_from_ulog(ulog, path, scan)
     except (FormatError, InputError):
