@@ -40,8 +40,17 @@ def natural_frame(h: int, w: int, seed: int = 1) -> np.ndarray:
     base[:] = (70, 120, 45)
     for _ in range(160):
         cy, cx, r = rng.uniform(0, sh), rng.uniform(0, sw), rng.uniform(3, 25)
-        col = rng.choice([(190, 160, 90), (150, 110, 60), (120, 95, 70), (210, 190, 120),
-                          (95, 80, 60), (40, 90, 30), (100, 150, 60)])
+        col = rng.choice(
+            [
+                (190, 160, 90),
+                (150, 110, 60),
+                (120, 95, 70),
+                (210, 190, 120),
+                (95, 80, 60),
+                (40, 90, 30),
+                (100, 150, 60),
+            ]
+        )
         base[(yy - cy) ** 2 + (xx - cx) ** 2 < r * r] = col
     shade = 0.6 + 0.5 * (np.sin(xx / 17.0) * np.cos(yy / 11.0) + 1) / 2
     small = np.clip(base * shade[..., None], 0, 255).astype(np.uint8)
@@ -66,8 +75,10 @@ def cv2_bounds() -> dict[str, tuple[tuple[int, ...], tuple[int, ...]]]:
     rgb, hsv, ycc, lab = paper_sets()
 
     def box(lo: list[float], hi: list[float]) -> tuple[tuple[int, ...], tuple[int, ...]]:
-        return (tuple(max(0, math.ceil(v - 1e-9)) for v in lo),
-                tuple(min(255, math.floor(v + 1e-9)) for v in hi))
+        return (
+            tuple(max(0, math.ceil(v - 1e-9)) for v in lo),
+            tuple(min(255, math.floor(v + 1e-9)) for v in hi),
+        )
 
     hs = (180.0, 255.0, 255.0)
     # studio (MATLAB) -> OpenCV full range, channel order Y, Cr, Cb
@@ -78,8 +89,10 @@ def cv2_bounds() -> dict[str, tuple[tuple[int, ...], tuple[int, ...]]]:
         "rgb": box(list(rgb.lo), list(rgb.hi)),
         "hsv": box([hsv.lo[k] * hs[k] for k in range(3)], [hsv.hi[k] * hs[k] for k in range(3)]),
         "ycbcr": box([yf[0], cr[0], cb[0]], [yf[1], cr[1], cb[1]]),
-        "lab": box([lab.lo[0] * 2.55, lab.lo[1] + 128, lab.lo[2] + 128],
-                   [lab.hi[0] * 2.55, lab.hi[1] + 128, lab.hi[2] + 128]),
+        "lab": box(
+            [lab.lo[0] * 2.55, lab.lo[1] + 128, lab.lo[2] + 128],
+            [lab.hi[0] * 2.55, lab.hi[1] + 128, lab.hi[2] + 128],
+        ),
     }
 
 
@@ -95,11 +108,11 @@ def cv2_masks(img: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def timeit(fn: Callable[[], object], repeat: int) -> float:
+def timeit(fn: Callable[[np.ndarray], object], img: np.ndarray, repeat: int) -> float:
     ts = []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        fn()
+        fn(img)
         ts.append(time.perf_counter() - t0)
     return statistics.median(ts)
 
@@ -125,22 +138,27 @@ def main() -> None:
         t0 = time.perf_counter()
         LutSegmenter(paper_sets(), cache_dir=cache)
         t_mem = time.perf_counter() - t0
-    print(f"LUT build {t_build:.2f} s | disk-cache hit {t_disk * 1e3:.0f} ms | "
-          f"memory hit {t_mem * 1e3:.1f} ms")
+    print(
+        f"LUT build {t_build:.2f} s | disk-cache hit {t_disk * 1e3:.0f} ms | "
+        f"memory hit {t_mem * 1e3:.1f} ms"
+    )
 
     ref_seg = ReferenceSegmenter(paper_sets())
     seg.masks(natural_frame(64, 64))  # compile the numba kernel outside the timings
     rng = np.random.default_rng(0)
-    frames = {"natural": natural_frame(h, w), "random": rng.integers(0, 256, (h, w, 3), dtype=np.uint8)}
+    frames = {
+        "natural": natural_frame(h, w),
+        "random": rng.integers(0, 256, (h, w, 3), dtype=np.uint8),
+    }
     for label, img in frames.items():
-        t_ref = timeit(lambda: ref_seg.masks(img), 1)
+        t_ref = timeit(ref_seg.masks, img, 1)
         ref = ref_seg.masks(img)
-        t_sk = timeit(lambda: skimage_masks(img), args.skimage_repeat)
+        t_sk = timeit(skimage_masks, img, args.skimage_repeat)
         sk = skimage_masks(img)
-        t_bits = timeit(lambda: seg.bits(img), args.repeat)
-        t_lut = timeit(lambda: seg.masks(img), args.repeat)
+        t_bits = timeit(seg.bits, img, args.repeat)
+        t_lut = timeit(seg.masks, img, args.repeat)
         lut = seg.masks(img)
-        t_cv = timeit(lambda: cv2_masks(img), args.repeat)
+        t_cv = timeit(cv2_masks, img, args.repeat)
         cvm = cv2_masks(img)
         print(f"\n== {label} frame")
         print(f"{'method':<34}{'ms/frame':>10}   pixels != MATLAB reference (rgb hsv ycbcr lab)")
@@ -152,13 +170,18 @@ def main() -> None:
             ("cv2 8-bit cvtColor + inRange", t_cv, cvm),
         ]
         for name, t, masks in rows:
-            diff = ("  " + " ".join(f"{int(np.count_nonzero(masks[n] != ref[n])):>7}" for n in ref)
-                    if masks is not None else "")
+            diff = (
+                "  " + " ".join(f"{int(np.count_nonzero(masks[n] != ref[n])):>7}" for n in ref)
+                if masks is not None
+                else ""
+            )
             print(f"{name:<34}{t * 1e3:>10.1f} {diff}")
         mask_px = " ".join(f"{int(ref[n].sum()):>7}" for n in ref)
         print(f"{'(reference mask pixels)':<34}{'':>10}   {mask_px}")
-        print(f"skimage / LUT = {t_sk / t_lut:.1f}x (target >= 30x); LUT / cv2 8-bit = {t_lut / t_cv:.2f} "
-              f"(target <= 2); LUT pixels different: {sum(int(np.count_nonzero(lut[n] != ref[n])) for n in ref)}")
+        print(
+            f"skimage / LUT = {t_sk / t_lut:.1f}x (target >= 30x); LUT / cv2 8-bit = {t_lut / t_cv:.2f} "
+            f"(target <= 2); LUT pixels different: {sum(int(np.count_nonzero(lut[n] != ref[n])) for n in ref)}"
+        )
 
 
 if __name__ == "__main__":

@@ -29,18 +29,37 @@ from tarspot.errors import FormatError, TarspotError
 RNG_SEED = 20240611
 
 
-@pytest.fixture(scope="session")
-def lut_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Shared with tests/test_color_cli.py (same directory name), so one build serves both."""
-    d = tmp_path_factory.getbasetemp() / "lutcache-shared"
+def shared_lut_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One LUT cache dir for the whole run, shared by xdist workers (their base temps are siblings)."""
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent
+    d = base / "lutcache-shared"
     d.mkdir(exist_ok=True)
     return d
 
 
 @pytest.fixture(scope="session")
+def lut_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return shared_lut_cache(tmp_path_factory)
+
+
+def shared_segmenter(cache: Path) -> LutSegmenter:
+    """The paper-set LUT from ``cache``, built by the first worker only (others wait on a lock)."""
+    import fcntl
+
+    with open(cache / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            return LutSegmenter(paper_sets(), cache_dir=cache)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+@pytest.fixture(scope="session")
 def seg(lut_cache: Path) -> LutSegmenter:
-    """One LUT of the paper's four sets per test session (built once, ~4 s)."""
-    return LutSegmenter(paper_sets(), cache_dir=lut_cache)
+    """One LUT of the paper's four sets per test run (built once, ~4 s)."""
+    return shared_segmenter(lut_cache)
 
 
 def real_looking(h: int = 480, w: int = 640, seed: int = 1) -> np.ndarray:
@@ -51,7 +70,9 @@ def real_looking(h: int = 480, w: int = 640, seed: int = 1) -> np.ndarray:
     base[:] = (70, 120, 45)  # canopy green
     for _ in range(25):
         cy, cx, r = rng.uniform(0, h), rng.uniform(0, w), rng.uniform(8, 60)
-        col = rng.choice([(190, 160, 90), (150, 110, 60), (120, 95, 70), (210, 190, 120), (95, 80, 60)])
+        col = rng.choice(
+            [(190, 160, 90), (150, 110, 60), (120, 95, 70), (210, 190, 120), (95, 80, 60)]
+        )
         m = (yy - cy) ** 2 + (xx - cx) ** 2 < r * r
         base[m] = col
     shade = 0.6 + 0.5 * (np.sin(xx / 37.0) * np.cos(yy / 23.0) + 1) / 2
@@ -62,8 +83,11 @@ def real_looking(h: int = 480, w: int = 640, seed: int = 1) -> np.ndarray:
 
 # --- golden conversion values ---------------------------------------------------------------
 
+
 def test_lab_golden_values() -> None:
-    got = rgb2lab(np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 255], [0, 0, 0]], np.uint8))
+    got = rgb2lab(
+        np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 255], [0, 0, 0]], np.uint8)
+    )
     expect = [
         (53.2408, 80.0925, 67.2032),  # MATLAB rgb2lab([1 0 0])
         (87.7347, -86.1827, 83.1793),
@@ -72,16 +96,37 @@ def test_lab_golden_values() -> None:
     np.testing.assert_allclose(got[:3], expect, atol=5e-5)
     assert tuple(got[3]) == (100.0, 0.0, 0.0)  # white is exact
     assert tuple(got[4]) == (0.0, 0.0, 0.0)
-    np.testing.assert_allclose(SRGB_TO_XYZ[0], [0.4124564391, 0.3575760776, 0.1804374833], atol=1e-10)
+    np.testing.assert_allclose(
+        SRGB_TO_XYZ[0], [0.4124564391, 0.3575760776, 0.1804374833], atol=1e-10
+    )
     np.testing.assert_allclose(SRGB_TO_XYZ.sum(axis=1), [0.95047, 1.0, 1.08883], atol=1e-12)
 
 
 def test_hsv_golden_values() -> None:
-    rgb = np.array([[255, 0, 0], [0, 255, 0], [0, 0, 255], [255, 255, 0], [128, 128, 128],
-                    [0, 0, 0], [255, 0, 255], [10, 20, 200]], np.uint8)
+    rgb = np.array(
+        [
+            [255, 0, 0],
+            [0, 255, 0],
+            [0, 0, 255],
+            [255, 255, 0],
+            [128, 128, 128],
+            [0, 0, 0],
+            [255, 0, 255],
+            [10, 20, 200],
+        ],
+        np.uint8,
+    )
     got = rgb2hsv(rgb)
-    expect = [(0, 1, 1), (1 / 3, 1, 1), (2 / 3, 1, 1), (1 / 6, 1, 1), (0, 0, 128 / 255), (0, 0, 0),
-              (5 / 6, 1, 1), ((4 + (10 - 20) / 190) / 6, 190 / 200, 200 / 255)]
+    expect = [
+        (0, 1, 1),
+        (1 / 3, 1, 1),
+        (2 / 3, 1, 1),
+        (1 / 6, 1, 1),
+        (0, 0, 128 / 255),
+        (0, 0, 0),
+        (5 / 6, 1, 1),
+        ((4 + (10 - 20) / 190) / 6, 190 / 200, 200 / 255),
+    ]
     np.testing.assert_allclose(got, expect, atol=1e-15)
 
 
@@ -90,7 +135,13 @@ def test_ycbcr_golden_values() -> None:
     got = rgb2ycbcr(rgb)
     assert got.dtype == np.uint8
     # BT.601 studio range: Y 16..235, chroma 16..240
-    assert got.tolist() == [[235, 128, 128], [16, 128, 128], [81, 90, 240], [145, 54, 34], [41, 240, 110]]
+    assert got.tolist() == [
+        [235, 128, 128],
+        [16, 128, 128],
+        [81, 90, 240],
+        [145, 54, 34],
+        [41, 240, 110],
+    ]
 
 
 def test_reference_agrees_with_skimage_where_the_notes_say() -> None:
@@ -111,12 +162,18 @@ def test_conversion_is_shape_independent() -> None:
     for space in ("hsv", "ycbcr", "lab"):
         whole = convert(img, space)
         flat = convert(img.reshape(-1, 3), space).reshape(whole.shape)
-        one = np.stack([convert(img[i : i + 1, j : j + 1], space)[0, 0] for i, j in [(0, 0), (36, 52), (10, 20)]])
+        one = np.stack(
+            [
+                convert(img[i : i + 1, j : j + 1], space)[0, 0]
+                for i, j in [(0, 0), (36, 52), (10, 20)]
+            ]
+        )
         assert np.array_equal(whole, flat)
         assert np.array_equal(one, np.stack([whole[0, 0], whole[36, 52], whole[10, 20]]))
 
 
 # --- LUT vs reference ----------------------------------------------------------------------
+
 
 def test_lut_counts_match_notes(seg: LutSegmenter) -> None:
     """Colours inside each paper set over the whole cube (measured independently in the notes)."""
@@ -171,7 +228,9 @@ def test_numpy_lookup_matches_numba(seg: LutSegmenter) -> None:
     assert np.array_equal(_lookup_numpy(img, seg.lut), lookup(img, seg.lut))
 
 
-def test_lut_disk_cache_keyed_by_content(lut_cache: Path, seg: LutSegmenter, tmp_path: Path) -> None:
+def test_lut_disk_cache_keyed_by_content(
+    lut_cache: Path, seg: LutSegmenter, tmp_path: Path
+) -> None:
     from tarspot.color.lut import lut_key
 
     files = list(lut_cache.glob(f"lut-v*-{seg.key}.npz"))
@@ -219,6 +278,7 @@ def test_lut_unwritable_cache_dir_still_works(tmp_path: Path) -> None:
 
 # --- threshold semantics ---------------------------------------------------------------------
 
+
 def test_inclusive_bounds_at_the_edges() -> None:
     s = paper_sets()[0]  # R >= 126, G >= 104, B <= 80
     img = np.array([[[126, 104, 80], [125, 104, 80], [126, 103, 80], [126, 104, 81]]], np.uint8)
@@ -228,8 +288,10 @@ def test_inclusive_bounds_at_the_edges() -> None:
 def test_hue_wrap_and_invert(lut_cache: Path) -> None:
     red = ThresholdSet("red", "hsv", (0.9, 0.5, 0.3), (0.1, 1.0, 1.0), hue_wrap=True)
     not_red = dataclasses.replace(red, name="notred", invert=True)
-    img = np.array([[[255, 0, 0], [255, 0, 60], [255, 60, 0], [0, 255, 0], [128, 128, 128], [255, 0, 200]]],
-                   np.uint8)
+    img = np.array(
+        [[[255, 0, 0], [255, 0, 60], [255, 60, 0], [0, 255, 0], [128, 128, 128], [255, 0, 200]]],
+        np.uint8,
+    )
     # hues: 0, 0.961, 0.039, 0.333, gray(0 but S=0), 0.869
     expect = [True, True, True, False, False, False]
     assert red.mask(img)[0].tolist() == expect
@@ -244,12 +306,16 @@ def test_hue_wrap_and_invert(lut_cache: Path) -> None:
     assert np.array_equal(got["red"], ref["red"]) and np.array_equal(got["notred"], ~ref["red"])
 
 
-def _widen(lo: float, hi: float, d1: float, d2: float, rng: tuple[float, float]) -> tuple[float, float]:
+def _widen(
+    lo: float, hi: float, d1: float, d2: float, rng: tuple[float, float]
+) -> tuple[float, float]:
     return max(rng[0], lo - d1), min(rng[1], hi + d2)
 
 
 _SPACE_RANGES = {
-    "rgb": [(0, 255)] * 3, "hsv": [(0, 1)] * 3, "ycbcr": [(0, 255)] * 3,
+    "rgb": [(0, 255)] * 3,
+    "hsv": [(0, 1)] * 3,
+    "ycbcr": [(0, 255)] * 3,
     "lab": [(0, 100), (-128, 128), (-128, 128)],
 }
 _PROBE = np.random.default_rng(11).integers(0, 256, (4000, 3), dtype=np.uint8)
@@ -287,6 +353,7 @@ def test_widening_bounds_never_removes_pixels(space, fr, dl, wrap) -> None:
 
 
 # --- TOML schema -----------------------------------------------------------------------------
+
 
 def test_paper_sets_as_published() -> None:
     rgb, hsv, ycc, lab = paper_sets()
@@ -504,8 +571,10 @@ def test_createmask_rejections() -> None:
 def test_createmask_round_trip(tmp_path: Path) -> None:
     """import -> export -> import gives the same sets, for every fixture form."""
     sets = [
-        *parse_createmask(GEN_LAB), *parse_createmask(GEN_HSV_WRAP_INVERT),
-        *parse_createmask(OLD_STYLE_YCBCR), *parse_createmask(HAND_EDITED_TWO, source="x.m"),
+        *parse_createmask(GEN_LAB),
+        *parse_createmask(GEN_HSV_WRAP_INVERT),
+        *parse_createmask(OLD_STYLE_YCBCR),
+        *parse_createmask(HAND_EDITED_TWO, source="x.m"),
         *parse_createmask(DOUBLE_RGB),
         ThresholdSet("fine", "lab", (38.4918, -10.35, 19.6234567), (98.643, 19.62186, 55.526)),
     ]

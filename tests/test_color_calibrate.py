@@ -28,7 +28,10 @@ def test_calibrate_recovers_paper_thresholds(truth: ThresholdSet) -> None:
     # reaches (e.g. Y max = 225 lies beyond the sRGB gamut inside this Cb/Cr box) opens to the
     # channel's end. Either way the fitted box selects the same colours as the truth:
     tol = {"rgb": 0, "ycbcr": 1, "hsv": 0.005, "lab": 0.5}[truth.space]
-    rng = truth.space and __import__("tarspot.color.spaces", fromlist=["x"]).CHANNEL_RANGES[truth.space]
+    rng = (
+        truth.space
+        and __import__("tarspot.color.spaces", fromlist=["x"]).CHANNEL_RANGES[truth.space]
+    )
     for k in range(3):
         assert abs(fit.lo[k] - truth.lo[k]) <= tol or fit.lo[k] == rng[k][0], (k, fit.lo, truth.lo)
         assert abs(fit.hi[k] - truth.hi[k]) <= tol or fit.hi[k] == rng[k][1], (k, fit.hi, truth.hi)
@@ -99,6 +102,7 @@ def test_ignored_pixels_do_not_count() -> None:
 
 # --- post-processing and scores ----------------------------------------------------------------
 
+
 def test_postprocess_opening_and_min_area() -> None:
     m = np.zeros((60, 60), bool)
     m[5, 5] = True  # speck
@@ -137,18 +141,26 @@ def test_vegetation_indices_and_scores() -> None:
     none = np.zeros((10, 10), bool)
     assert frame_scores(dry, vegetation=none)["lab_veg_frac"] == 1.0  # every plant pixel is dry
     assert np.isnan(frame_scores({"lab": none}, vegetation=none)["lab_veg_frac"])  # no plants
+    # large frames go through a per-colour table: identical to the direct computation
+    big = np.random.default_rng(0).integers(0, 256, (1024, 1024, 3), dtype=np.uint8)
+    big[:512] = (60, 140, 40)
+    assert np.array_equal(vegetation_mask(big), vegetation_index(big) > 0.1)
     can = canopy_mask(veg, radius_px=2)
     assert can[:, :7].all() and not can[:, 9].any()
 
 
 # --- blur ----------------------------------------------------------------------------------------
 
+
 def test_variance_of_laplacian_matches_float_reference_and_orders_blur() -> None:
     import cv2
 
     rng = np.random.default_rng(0)
-    img = cv2.resize(rng.integers(0, 256, (120, 160, 3), dtype=np.uint8), (640, 480),
-                     interpolation=cv2.INTER_NEAREST)
+    img = cv2.resize(
+        rng.integers(0, 256, (120, 160, 3), dtype=np.uint8),
+        (640, 480),
+        interpolation=cv2.INTER_NEAREST,
+    )
     gray = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     ref = float(cv2.Laplacian(gray, cv2.CV_64F).var())
     assert variance_of_laplacian(img) == pytest.approx(ref, rel=1e-9)

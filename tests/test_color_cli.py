@@ -13,17 +13,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import test_color
 
 from tarspot.cli.main import main
 from tarspot.color import LutSegmenter, frame_scores, load_thresholds, paper_sets
 from tarspot.color.thresholds import to_createmask
 
 
+@pytest.fixture(scope="session")
+def lut_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return test_color.shared_lut_cache(tmp_path_factory)
+
+
 @pytest.fixture(autouse=True)
-def _cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
-    d = tmp_path_factory.getbasetemp() / "lutcache-shared"  # shared with test_color.py
-    d.mkdir(exist_ok=True)
-    monkeypatch.setenv("TARSPOT_CACHE_DIR", str(d))
+def _cache(lut_cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The commands find the run's paper-set table (built once, see tests/test_color.py)."""
+    test_color.shared_segmenter(lut_cache)
+    monkeypatch.setenv("TARSPOT_CACHE_DIR", str(lut_cache))
 
 
 def run(args: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
@@ -86,7 +92,9 @@ def test_segment_image_outputs_match_reference(tmp_path: Path, capsys) -> None:
     # no overwrite without --overwrite; with it, fine
     code, _, err = run(["segment", str(src), "--out", str(out)], capsys)
     assert code == 2 and "exists" in err
-    code, _, err = run(["segment", str(src), "--out", str(out), "--overwrite", "--no-images"], capsys)
+    code, _, err = run(
+        ["segment", str(src), "--out", str(out), "--overwrite", "--no-images"], capsys
+    )
     assert code == 0, err
 
 
@@ -98,22 +106,54 @@ def test_segment_with_createmask_and_space_filter(tmp_path: Path, capsys) -> Non
     for i, s in enumerate(paper_sets()):
         (d / f"{i}_{s.space}.m").write_text(to_createmask(s))
     out = tmp_path / "o"
-    code, _, err = run(["segment", str(src), "-t", str(d / "3_lab.m"), "-t", str(d / "3_lab.m"),
-                        "--out", str(out)], capsys)
+    code, _, err = run(
+        [
+            "segment",
+            str(src),
+            "-t",
+            str(d / "3_lab.m"),
+            "-t",
+            str(d / "3_lab.m"),
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
     assert code == 2 and "unique" in err  # the same set twice
-    code, _, err = run(["segment", str(src), "-t", str(d), "--out", str(out), "--open-px", "1",
-                        "--min-area-px", "5"], capsys)
+    code, _, err = run(
+        [
+            "segment",
+            str(src),
+            "-t",
+            str(d),
+            "--out",
+            str(out),
+            "--open-px",
+            "1",
+            "--min-area-px",
+            "5",
+        ],
+        capsys,
+    )
     assert code == 0, err
     names = sorted(p.name for p in out.glob("*_mask.png"))
-    assert names == ["a_0_rgb_mask.png", "a_1_hsv_mask.png", "a_2_ycbcr_mask.png", "a_3_lab_mask.png"]
+    assert names == [
+        "a_0_rgb_mask.png",
+        "a_1_hsv_mask.png",
+        "a_2_ycbcr_mask.png",
+        "a_3_lab_mask.png",
+    ]
     ref = paper_sets()[3].mask(img)
     from tarspot.color import postprocess
 
     saved = cv2.imread(str(out / "a_3_lab_mask.png"), cv2.IMREAD_UNCHANGED) > 0
     assert np.array_equal(saved, postprocess(ref, open_px=1, min_area_px=5))
-    code, _, err = run(["segment", str(src), "-t", str(d), "--space", "hsv", "--out", str(tmp_path / "h")],
-                       capsys)
-    assert code == 0 and sorted(p.name for p in (tmp_path / "h").glob("*_mask.png")) == ["a_1_hsv_mask.png"]
+    code, _, err = run(
+        ["segment", str(src), "-t", str(d), "--space", "hsv", "--out", str(tmp_path / "h")], capsys
+    )
+    assert code == 0 and sorted(p.name for p in (tmp_path / "h").glob("*_mask.png")) == [
+        "a_1_hsv_mask.png"
+    ]
 
 
 def make_video(path: Path, frames: list[np.ndarray], fps: int = 10) -> None:
@@ -138,7 +178,9 @@ def test_segment_video_frames(tmp_path: Path, capsys) -> None:
     vid = tmp_path / "clip.mp4"
     make_video(vid, frames)
     out = tmp_path / "v"
-    code, _, err = run(["segment", str(vid), "--frames", "0,4-8:4", "--out", str(out), "--space", "lab"], capsys)
+    code, _, err = run(
+        ["segment", str(vid), "--frames", "0,4-8:4", "--out", str(out), "--space", "lab"], capsys
+    )
     assert code == 0, err
     with open(out / "scores.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -149,7 +191,9 @@ def test_segment_video_frames(tmp_path: Path, capsys) -> None:
     for idx, img in decoded.items():
         saved = cv2.imread(str(out / f"clip_f{idx:06d}_lab_mask.png"), cv2.IMREAD_UNCHANGED)
         assert np.array_equal(saved > 0, seg.masks(img)["lab"])
-    code, _, err = run(["segment", str(vid), "--every", "0.5", "--out", str(tmp_path / "e"), "--no-images"], capsys)
+    code, _, err = run(
+        ["segment", str(vid), "--every", "0.5", "--out", str(tmp_path / "e"), "--no-images"], capsys
+    )
     assert code == 0, err
     with open(tmp_path / "e" / "scores.csv", newline="") as fh:
         idx = [int(r["frame_index"]) for r in csv.DictReader(fh)]
@@ -182,8 +226,12 @@ def test_segment_bad_input_exit_2_nothing_written(tmp_path: Path, capsys) -> Non
     code, _, err = run(["segment", str(good), "-t", str(cm), "--out", str(out)], capsys)
     assert code == 2 and "channel3Max" in err and not out.exists()
     # the real console script: one line on stderr, exit 2, no traceback
-    r = subprocess.run([sys.executable, "-m", "tarspot", "segment", str(bad), "--out", str(out)],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "tarspot", "segment", str(bad), "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
     assert not out.exists()
 
@@ -202,8 +250,24 @@ def test_calibrate_pairs_writes_usable_sets(tmp_path: Path, capsys) -> None:
     ip, mp, _ = labelled_pair(tmp_path, 0)
     vp, vm, _ = labelled_pair(tmp_path, 1, 200)
     out = tmp_path / "th"
-    code, stdout, err = run(["calibrate", "--pair", str(ip), str(mp), "--validate", str(vp), str(vm),
-                             "--name", "f7", "--out", str(out), "--createmask", "--json"], capsys)
+    code, stdout, err = run(
+        [
+            "calibrate",
+            "--pair",
+            str(ip),
+            str(mp),
+            "--validate",
+            str(vp),
+            str(vm),
+            "--name",
+            "f7",
+            "--out",
+            str(out),
+            "--createmask",
+            "--json",
+        ],
+        capsys,
+    )
     assert code == 0, err
     doc = json.loads(stdout)
     by = {s["space"]: s for s in doc["sets"]}
@@ -219,8 +283,21 @@ def test_calibrate_pairs_writes_usable_sets(tmp_path: Path, capsys) -> None:
     # the written set segments the validation image like the truth
     img = read_rgb(vp)
     assert np.mean(lab.mask(img) == paper_sets()[3].mask(img)) > 0.999
-    code, stdout, _ = run(["calibrate", "--pair", str(ip), str(mp), "--space", "lab", "--name", "only",
-                           "--out", str(out)], capsys)
+    code, stdout, _ = run(
+        [
+            "calibrate",
+            "--pair",
+            str(ip),
+            str(mp),
+            "--space",
+            "lab",
+            "--name",
+            "only",
+            "--out",
+            str(out),
+        ],
+        capsys,
+    )
     assert code == 0 and (out / "only.toml").exists() and "only" in stdout and "train_F1" in stdout
 
 
@@ -231,18 +308,44 @@ def test_calibrate_labelme_and_video_frame(tmp_path: Path, capsys) -> None:
     img[80:110, 100:150] = (200, 170, 100)  # another, labelled "ignore"
     ok, png = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
     doc = {
-        "version": "5.4.1", "flags": {}, "imagePath": "frame.png",
-        "imageData": base64.b64encode(png.tobytes()).decode(), "imageHeight": 120, "imageWidth": 160,
+        "version": "5.4.1",
+        "flags": {},
+        "imagePath": "frame.png",
+        "imageData": base64.b64encode(png.tobytes()).decode(),
+        "imageHeight": 120,
+        "imageWidth": 160,
         "shapes": [
-            {"label": "dry", "points": [[30, 20], [89, 59]], "shape_type": "rectangle", "flags": {}},
-            {"label": "ignore", "points": [[100, 80], [149, 80], [149, 109], [100, 109]],
-             "shape_type": "polygon", "flags": {}},
+            {
+                "label": "dry",
+                "points": [[30, 20], [89, 59]],
+                "shape_type": "rectangle",
+                "flags": {},
+            },
+            {
+                "label": "ignore",
+                "points": [[100, 80], [149, 80], [149, 109], [100, 109]],
+                "shape_type": "polygon",
+                "flags": {},
+            },
         ],
     }
     lm = tmp_path / "frame.json"
     lm.write_text(json.dumps(doc))
-    code, stdout, err = run(["calibrate", "--labelme", str(lm), "--space", "rgb", "--name", "lm",
-                             "--out", str(tmp_path), "--json"], capsys)
+    code, stdout, err = run(
+        [
+            "calibrate",
+            "--labelme",
+            str(lm),
+            "--space",
+            "rgb",
+            "--name",
+            "lm",
+            "--out",
+            str(tmp_path),
+            "--json",
+        ],
+        capsys,
+    )
     assert code == 0, err
     res = json.loads(stdout)["sets"][0]
     assert res["train"]["f1"] == 1.0
@@ -255,8 +358,22 @@ def test_calibrate_labelme_and_video_frame(tmp_path: Path, capsys) -> None:
     m = np.zeros((120, 160), np.uint8)
     m[22:58, 32:88] = 255
     cv2.imwrite(str(mp), m)
-    code, stdout, err = run(["calibrate", "--pair", f"{vid}@3", str(mp), "--space", "lab", "--name", "vf",
-                             "--out", str(tmp_path), "--dry-run"], capsys)
+    code, stdout, err = run(
+        [
+            "calibrate",
+            "--pair",
+            f"{vid}@3",
+            str(mp),
+            "--space",
+            "lab",
+            "--name",
+            "vf",
+            "--out",
+            str(tmp_path),
+            "--dry-run",
+        ],
+        capsys,
+    )
     assert code == 0, err and not (tmp_path / "vf.toml").exists()
 
 
@@ -264,8 +381,21 @@ def test_calibrate_import_createmask(tmp_path: Path, capsys) -> None:
     cm = tmp_path / "createMask.m"
     cm.write_text(to_createmask(paper_sets()[2]))
     ip, mp, _ = labelled_pair(tmp_path, 2, 128)
-    code, stdout, err = run(["calibrate", "--import", str(cm), "--pair", str(ip), str(mp),
-                             "--name", "mat", "--out", str(tmp_path / "t")], capsys)
+    code, stdout, err = run(
+        [
+            "calibrate",
+            "--import",
+            str(cm),
+            "--pair",
+            str(ip),
+            str(mp),
+            "--name",
+            "mat",
+            "--out",
+            str(tmp_path / "t"),
+        ],
+        capsys,
+    )
     assert code == 0, err
     assert load_thresholds(tmp_path / "t" / "mat.toml").key() == paper_sets()[2].key()
     assert "train_F1" in stdout
@@ -284,7 +414,10 @@ def test_calibrate_bad_input(tmp_path: Path, capsys) -> None:
         (["--pair", str(ip), str(small)], "mask is 64x32 but its image is 64x64"),
         (["--pair", str(ip), str(empty)], "no positive"),
         (["--pair", str(garbage), str(mp)], "not a readable image"),
-        (["--pair", str(ip), str(mp), "--validate", str(ip), str(tmp_path / "none.png")], "no such file"),
+        (
+            ["--pair", str(ip), str(mp), "--validate", str(ip), str(tmp_path / "none.png")],
+            "no such file",
+        ),
         ([], "nothing to calibrate"),
     ]:
         code, _, err = run(["calibrate", *args, "--out", str(out)], capsys)
@@ -316,14 +449,30 @@ def test_wheel_ships_threshold_files(tmp_path: Path) -> None:
     for f in ("pyproject.toml", "README.md"):
         shutil.copy2(root / f, src / f)
     shutil.copytree(root / "thresholds", src / "thresholds")
-    shutil.copytree(root / "tarspot", src / "tarspot", symlinks=True,
-                    ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    shutil.copytree(
+        root / "tarspot",
+        src / "tarspot",
+        symlinks=True,
+        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"),
+    )
     assert (src / "tarspot" / "data" / "thresholds").is_symlink()
     if _can_build_wheels_offline():
         r = subprocess.run(
-            [sys.executable, "-m", "pip", "wheel", str(src), "--no-deps", "--no-build-isolation",
-             "-q", "-w", str(tmp_path / "dist")],
-            capture_output=True, text=True, timeout=300,
+            [
+                sys.executable,
+                "-m",
+                "pip",
+                "wheel",
+                str(src),
+                "--no-deps",
+                "--no-build-isolation",
+                "-q",
+                "-w",
+                str(tmp_path / "dist"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
         )
         assert r.returncode == 0, r.stderr[-2000:]
         (whl,) = (tmp_path / "dist").glob("tarspot-*.whl")
@@ -331,14 +480,25 @@ def test_wheel_ships_threshold_files(tmp_path: Path) -> None:
             contents = {n: z.read(n) for n in z.namelist() if n.startswith("tarspot/data/")}
     else:
         r = subprocess.run(
-            [sys.executable, "-c", "from setuptools import setup; setup()", "-q", "build_py",
-             "--build-lib", str(tmp_path / "lib")],
-            cwd=src, capture_output=True, text=True, timeout=300,
+            [
+                sys.executable,
+                "-c",
+                "from setuptools import setup; setup()",
+                "-q",
+                "build_py",
+                "--build-lib",
+                str(tmp_path / "lib"),
+            ],
+            cwd=src,
+            capture_output=True,
+            text=True,
+            timeout=300,
         )
         assert r.returncode == 0, r.stderr[-2000:]
         lib = tmp_path / "lib"
         contents = {
-            str(p.relative_to(lib)): p.read_bytes() for p in (lib / "tarspot" / "data").rglob("*")
+            str(p.relative_to(lib)): p.read_bytes()
+            for p in (lib / "tarspot" / "data").rglob("*")
             if p.is_file()
         }
     for f in ("rgb", "hsv", "ycbcr", "lab"):

@@ -26,8 +26,12 @@ one space), optionally createMask_<name>.m for MATLAB.
 def _metrics_cells(m: Any, prefix: str) -> dict[str, Any]:
     if m is None:
         return {}
-    return {f"{prefix}_P": m.precision, f"{prefix}_R": m.recall, f"{prefix}_F1": m.f1,
-            f"{prefix}_IoU": m.iou}
+    return {
+        f"{prefix}_P": m.precision,
+        f"{prefix}_R": m.recall,
+        f"{prefix}_F1": m.f1,
+        f"{prefix}_IoU": m.iou,
+    }
 
 
 def _bounds(s: Any) -> str:
@@ -39,27 +43,83 @@ def _bounds(s: Any) -> str:
 
 
 @click.command("calibrate", epilog=EPILOG)
-@click.option("--pair", "-p", "pairs", nargs=2, multiple=True, metavar="IMAGE MASK",
-              help="Training image (or VIDEO@INDEX) and its label mask; repeatable.")
-@click.option("--labelme", "-l", "labelme", multiple=True, type=click.Path(path_type=Path),
-              help="Training LabelMe JSON (polygons/rectangles); repeatable.")
-@click.option("--validate", "vpairs", nargs=2, multiple=True, metavar="IMAGE MASK",
-              help="Validation image and label mask (scored, not fitted); repeatable.")
-@click.option("--validate-labelme", "vlabelme", multiple=True, type=click.Path(path_type=Path),
-              help="Validation LabelMe JSON; repeatable.")
-@click.option("--import", "import_path", type=click.Path(path_type=Path), default=None,
-              help="Import a MATLAB createMask.m (or .toml) instead of fitting; scores it on any labels.")
-@click.option("--space", type=click.Choice(["rgb", "hsv", "ycbcr", "lab", "all"]), default="all",
-              show_default=True, help="Colour space(s) to fit.")
-@click.option("--metric", type=click.Choice(["f1", "f2", "f0.5", "iou", "mcc", "balanced_accuracy"]),
-              default="f1", show_default=True, help="What the thresholds maximise on the training pixels.")
-@click.option("--name", default="calibrated", show_default=True,
-              help="Set name (file name and mask name); per-space suffix when fitting several spaces.")
-@click.option("--positive", "positive", multiple=True,
-              help="LabelMe label(s) meaning dry leaf (default: dry, dry_leaf, tarspot, positive).")
-@click.option("--out", "-o", "out_dir", type=click.Path(path_type=Path), default=Path("thresholds"),
-              show_default=True, help="Directory for the TOML (and .m) files.")
-@click.option("--createmask", "createmask", is_flag=True, help="Also write createMask_<name>.m for MATLAB.")
+@click.option(
+    "--pair",
+    "-p",
+    "pairs",
+    nargs=2,
+    multiple=True,
+    metavar="IMAGE MASK",
+    help="Training image (or VIDEO@INDEX) and its label mask; repeatable.",
+)
+@click.option(
+    "--labelme",
+    "-l",
+    "labelme",
+    multiple=True,
+    type=click.Path(path_type=Path),
+    help="Training LabelMe JSON (polygons/rectangles); repeatable.",
+)
+@click.option(
+    "--validate",
+    "vpairs",
+    nargs=2,
+    multiple=True,
+    metavar="IMAGE MASK",
+    help="Validation image and label mask (scored, not fitted); repeatable.",
+)
+@click.option(
+    "--validate-labelme",
+    "vlabelme",
+    multiple=True,
+    type=click.Path(path_type=Path),
+    help="Validation LabelMe JSON; repeatable.",
+)
+@click.option(
+    "--import",
+    "import_path",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Import a MATLAB createMask.m (or .toml) instead of fitting; scores it on any labels.",
+)
+@click.option(
+    "--space",
+    type=click.Choice(["rgb", "hsv", "ycbcr", "lab", "all"]),
+    default="all",
+    show_default=True,
+    help="Colour space(s) to fit.",
+)
+@click.option(
+    "--metric",
+    type=click.Choice(["f1", "f2", "f0.5", "iou", "mcc", "balanced_accuracy"]),
+    default="f1",
+    show_default=True,
+    help="What the thresholds maximise on the training pixels.",
+)
+@click.option(
+    "--name",
+    default="calibrated",
+    show_default=True,
+    help="Set name (file name and mask name); per-space suffix when fitting several spaces.",
+)
+@click.option(
+    "--positive",
+    "positive",
+    multiple=True,
+    help="LabelMe label(s) meaning dry leaf (default: dry, dry_leaf, tarspot, positive).",
+)
+@click.option(
+    "--out",
+    "-o",
+    "out_dir",
+    type=click.Path(path_type=Path),
+    default=Path("thresholds"),
+    show_default=True,
+    help="Directory for the TOML (and .m) files.",
+)
+@click.option(
+    "--createmask", "createmask", is_flag=True, help="Also write createMask_<name>.m for MATLAB."
+)
 @click.option("--dry-run", is_flag=True, help="Report only; write nothing.")
 @overwrite_option
 @json_option
@@ -98,9 +158,18 @@ def command(
     spaces = ("rgb", "hsv", "ycbcr", "lab") if space == "all" else (space,)
     with ProgressBar("calibrate", enabled=verbosity().progress) as bar:
         summary = calibrate_files(
-            train, out_dir, validate=val, import_path=import_path, spaces=spaces, metric=metric,
-            name=name, positive_labels=positive or None, write_createmask=createmask,
-            write=not dry_run, overwrite=overwrite, progress=bar,
+            train,
+            out_dir,
+            validate=val,
+            import_path=import_path,
+            spaces=spaces,
+            metric=metric,
+            name=name,
+            positive_labels=positive or None,
+            write_createmask=createmask,
+            write=not dry_run,
+            overwrite=overwrite,
+            progress=bar,
         )
     rows = []
     for f in summary.fits:
@@ -109,15 +178,19 @@ def command(
         row.update(_metrics_cells(f.validate, "val"))
         rows.append(row)
     if as_json:
-        echo_json({
-            "sets": [
-                {**f.set.to_dict(),
-                 "train": f.train.as_dict() if f.train is not None else None,
-                 "validate": f.validate.as_dict() if f.validate is not None else None}
-                for f in summary.fits
-            ],
-            "files": [str(p) for p in summary.files],
-        })
+        echo_json(
+            {
+                "sets": [
+                    {
+                        **f.set.to_dict(),
+                        "train": f.train.as_dict() if f.train is not None else None,
+                        "validate": f.validate.as_dict() if f.validate is not None else None,
+                    }
+                    for f in summary.fits
+                ],
+                "files": [str(p) for p in summary.files],
+            }
+        )
         return
     click.echo(format_table(rows))
     for f in summary.fits:

@@ -25,30 +25,77 @@ MATLAB's Color Thresholder with the same thresholds.
 @click.command("segment", epilog=EPILOG)
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option(
-    "--thresholds", "-t", "thresholds", multiple=True, type=click.Path(path_type=Path),
+    "--thresholds",
+    "-t",
+    "thresholds",
+    multiple=True,
+    type=click.Path(path_type=Path),
     help="Threshold file (.toml or MATLAB createMask.m) or directory; repeatable. "
     "Default: the paper's four sets (thresholds/).",
 )
 @click.option(
-    "--space", type=click.Choice(["rgb", "hsv", "ycbcr", "lab", "all"]), default="all",
-    show_default=True, help="Keep only the sets of this colour space.",
+    "--space",
+    type=click.Choice(["rgb", "hsv", "ycbcr", "lab", "all"]),
+    default="all",
+    show_default=True,
+    help="Keep only the sets of this colour space.",
 )
-@click.option("--out", "-o", "out_dir", required=True, type=click.Path(path_type=Path),
-              help="Output directory (created).")
-@click.option("--every", "every_s", type=float, default=None,
-              help="Video: one frame every S seconds (default 1 s when --frames is not given).")
-@click.option("--frames", "frames", default=None,
-              help="Video: frame indices, e.g. 0,30,60 or 100-400:50 (inclusive ranges).")
-@click.option("--open-px", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Opening radius in pixels applied to the masks (0 = raw MATLAB masks).")
-@click.option("--min-area-px", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Drop blobs smaller than this many pixels.")
-@click.option("--canopy-px", type=click.IntRange(min=1), default=None,
-              help="Keep only dry pixels within this many pixels of green vegetation (ExG).")
-@click.option("--veg-index", type=click.Choice(["exg", "exgr", "cive", "ngrdi", "vari", "gli"]),
-              default="exg", show_default=True, help="Vegetation index for veg_frac and --canopy-px.")
-@click.option("--format", "image_format", type=click.Choice(["jpg", "png"]), default="jpg",
-              show_default=True, help="Format of the masked images and the montage (masks are PNG).")
+@click.option(
+    "--out",
+    "-o",
+    "out_dir",
+    required=True,
+    type=click.Path(path_type=Path),
+    help="Output directory (created).",
+)
+@click.option(
+    "--every",
+    "every_s",
+    type=float,
+    default=None,
+    help="Video: one frame every S seconds (default 1 s when --frames is not given).",
+)
+@click.option(
+    "--frames",
+    "frames",
+    default=None,
+    help="Video: frame indices, e.g. 0,30,60 or 100-400:50 (inclusive ranges).",
+)
+@click.option(
+    "--open-px",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Opening radius in pixels applied to the masks (0 = raw MATLAB masks).",
+)
+@click.option(
+    "--min-area-px",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Drop blobs smaller than this many pixels.",
+)
+@click.option(
+    "--canopy-px",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Keep only dry pixels within this many pixels of green vegetation (ExG).",
+)
+@click.option(
+    "--veg-index",
+    type=click.Choice(["exg", "exgr", "cive", "ngrdi", "vari", "gli"]),
+    default="exg",
+    show_default=True,
+    help="Vegetation index for veg_frac and --canopy-px.",
+)
+@click.option(
+    "--format",
+    "image_format",
+    type=click.Choice(["jpg", "png"]),
+    default="jpg",
+    show_default=True,
+    help="Format of the masked images and the montage (masks are PNG).",
+)
 @click.option("--no-images", is_flag=True, help="Write only scores.csv.")
 @overwrite_option
 def command(
@@ -93,8 +140,14 @@ def command(
         write_images=not no_images,
         overwrite=overwrite,
     )
-    with ProgressBar("segment", enabled=verbosity().progress) as bar:
-        summary = segment_files(list(inputs), sets, out_dir, opts, progress=bar)
+    show = verbosity().progress
+    with (
+        ProgressBar("colour table", enabled=show) as lut_bar,
+        ProgressBar("segment", enabled=show) as bar,
+    ):
+        summary = segment_files(
+            list(inputs), sets, out_dir, opts, progress=bar, lut_progress=lut_bar
+        )
     names = ", ".join(s.name for s in sets)
     click.echo(
         f"segmented {summary.n_frames} frame(s) with {names}; wrote {len(summary.files)} file(s) "

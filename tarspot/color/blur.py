@@ -30,7 +30,9 @@ def variance_of_laplacian(image_rgb: NDArray[np.uint8], *, crop: float = 1.0) ->
 
     img = np.asarray(image_rgb)
     if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
-        raise ValueError(f"expected (H, W, 3) RGB or (H, W) gray uint8, got {img.dtype} {img.shape}")
+        raise ValueError(
+            f"expected (H, W, 3) RGB or (H, W) gray uint8, got {img.dtype} {img.shape}"
+        )
     if not 0 < crop <= 1:
         raise ValueError("crop must be in (0, 1]")
     if crop < 1:

@@ -75,7 +75,9 @@ class LabelledPixels:
             img = np.asarray(image)
             lab = np.asarray(label).astype(bool)
             if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
-                raise LabelError(f"{what}: image must be (H, W, 3) uint8 RGB, got {img.dtype} {img.shape}")
+                raise LabelError(
+                    f"{what}: image must be (H, W, 3) uint8 RGB, got {img.dtype} {img.shape}"
+                )
             if lab.shape != img.shape[:2]:
                 raise LabelError(
                     f"{what}: label mask is {lab.shape[1]}x{lab.shape[0]} but the image is "
@@ -90,7 +92,9 @@ class LabelledPixels:
             if valid is not None:
                 v = np.asarray(valid, dtype=bool)
                 if v.shape != lab.shape:
-                    raise LabelError(f"{what}: valid mask shape {v.shape} != label shape {lab.shape}")
+                    raise LabelError(
+                        f"{what}: valid mask shape {v.shape} != label shape {lab.shape}"
+                    )
                 k = k[v]
             keys.append(k.ravel())
         if not keys:
@@ -142,8 +146,14 @@ class Metrics:
 
     def as_dict(self) -> dict[str, float | int]:
         return {
-            "tp": self.tp, "fp": self.fp, "fn": self.fn, "tn": self.tn,
-            "precision": self.precision, "recall": self.recall, "f1": self.f1, "iou": self.iou,
+            "tp": self.tp,
+            "fp": self.fp,
+            "fn": self.fn,
+            "tn": self.tn,
+            "precision": self.precision,
+            "recall": self.recall,
+            "f1": self.f1,
+            "iou": self.iou,
         }
 
 
@@ -155,7 +165,9 @@ def evaluate(ts: ThresholdSet, data: LabelledPixels) -> Metrics:
     return Metrics(tp=tp, fp=fp, fn=data.n_pos - tp, tn=data.n_neg - fp)
 
 
-def _score(metric: str, tp: NDArray[np.float64], fp: NDArray[np.float64], P: float, N: float) -> NDArray[np.float64]:
+def _score(
+    metric: str, tp: NDArray[np.float64], fp: NDArray[np.float64], P: float, N: float
+) -> NDArray[np.float64]:
     fn = P - tp
     tn = N - fp
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -202,7 +214,15 @@ def _coordinate_ascent(
 
     def current() -> float:
         m = inside()
-        return float(_score(metric, np.array([pos[m].sum()], dtype=np.float64), np.array([neg[m].sum()], dtype=np.float64), P, N)[0])
+        return float(
+            _score(
+                metric,
+                np.array([pos[m].sum()], dtype=np.float64),
+                np.array([neg[m].sum()], dtype=np.float64),
+                P,
+                N,
+            )[0]
+        )
 
     best = current()
     for _ in range(max_rounds):
@@ -343,19 +363,30 @@ def fit_space(
             continue
         vc = v[others, c]
         below, above = vc[vc < lo[c]], vc[vc > hi[c]]
-        lo_p[c] = _between(float(lo[c]), float(below.max()) if below.size else None, integer, rngs[c][0])
-        hi_p[c] = _between(float(hi[c]), float(above.min()) if above.size else None, integer, rngs[c][1])
+        lo_p[c] = _between(
+            float(lo[c]), float(below.max()) if below.size else None, integer, rngs[c][0]
+        )
+        hi_p[c] = _between(
+            float(hi[c]), float(above.min()) if above.size else None, integer, rngs[c][1]
+        )
         passes[c] = (v[:, c] >= lo_p[c]) & (v[:, c] <= hi_p[c])
     ts = _mk(name or space, space, lo_p, hi_p, wrap, provenance)
     assert ts is not None
     return ts
 
 
-def _mk(name: str, space: str, lo: Sequence[float], hi: Sequence[float], wrap: bool, prov: str) -> ThresholdSet | None:
+def _mk(
+    name: str, space: str, lo: Sequence[float], hi: Sequence[float], wrap: bool, prov: str
+) -> ThresholdSet | None:
     try:
         return ThresholdSet(
-            name=name, space=space, lo=(lo[0], lo[1], lo[2]), hi=(hi[0], hi[1], hi[2]),
-            hue_wrap=wrap, invert=False, provenance=prov,
+            name=name,
+            space=space,
+            lo=(lo[0], lo[1], lo[2]),
+            hi=(hi[0], hi[1], hi[2]),
+            hue_wrap=wrap,
+            invert=False,
+            provenance=prov,
         )
     except InputError:
         return None

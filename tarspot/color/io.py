@@ -118,7 +118,14 @@ class LabelMe:
 def read_labelme(
     path: str | Path,
     *,
-    positive_labels: Sequence[str] = ("dry", "dry_leaf", "dryleaf", "tarspot", "tar_spot", "positive"),
+    positive_labels: Sequence[str] = (
+        "dry",
+        "dry_leaf",
+        "dryleaf",
+        "tarspot",
+        "tar_spot",
+        "positive",
+    ),
     ignore_labels: Sequence[str] = ("ignore", "_ignore", "unlabelled", "unlabeled"),
 ) -> LabelMe:
     """Rasterise a LabelMe JSON file (polygons, rectangles, circles, lines, points).
@@ -174,7 +181,13 @@ def read_labelme(
             cv2.fillPoly(target, [ip], 1)
         elif kind == "rectangle" and len(ip) == 2:
             (x0, y0), (x1, y1) = ip
-            cv2.rectangle(target, (int(min(x0, x1)), int(min(y0, y1))), (int(max(x0, x1)), int(max(y0, y1))), 1, -1)
+            cv2.rectangle(
+                target,
+                (int(min(x0, x1)), int(min(y0, y1))),
+                (int(max(x0, x1)), int(max(y0, y1))),
+                1,
+                -1,
+            )
         elif kind == "circle" and len(pts) == 2:
             r = float(np.hypot(*(pts[1] - pts[0])))
             cv2.circle(target, (int(ip[0][0]), int(ip[0][1])), int(round(r)), 1, -1)
@@ -183,7 +196,9 @@ def read_labelme(
         elif kind == "point" and len(ip) == 1:
             target[int(np.clip(ip[0][1], 0, h - 1)), int(np.clip(ip[0][0], 0, w - 1))] = 1
         else:
-            raise FormatError(f"{p}: shapes[{i}] ({kind}) has {len(pts)} points, which is not a valid {kind}")
+            raise FormatError(
+                f"{p}: shapes[{i}] ({kind}) has {len(pts)} points, which is not a valid {kind}"
+            )
     positive = pos.astype(bool)
     valid = ~(ign.astype(bool) & ~positive)
     return LabelMe(image=image, positive=positive, valid=valid, image_ref=ref or "(embedded)")

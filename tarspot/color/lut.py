@@ -204,6 +204,7 @@ def clear_memory_cache() -> None:
 
 # --- lookup kernels ----------------------------------------------------------------------------
 
+
 def _lookup_numpy(image: NDArray[np.uint8], lut: NDArray[np.uint8]) -> NDArray[np.uint8]:
     import cv2
 

@@ -36,7 +36,14 @@ from tarspot.progress import ProgressFn
 log = logging.getLogger(__name__)
 
 SCORE_COLUMNS: Final = (
-    "source", "frame_index", "t_s", "label", "width_px", "height_px", "varlap", "veg_frac"
+    "source",
+    "frame_index",
+    "t_s",
+    "label",
+    "width_px",
+    "height_px",
+    "varlap",
+    "veg_frac",
 )
 
 
@@ -114,8 +121,26 @@ def montage(
         y0, x0 = pad + r * (th + pad), pad + c * (tw + pad)
         canvas[y0 : y0 + th, x0 : x0 + tw] = t
         org = (x0 + 8, y0 + int(30 * font_scale) + 4)
-        cv2.putText(canvas, caption, org, cv2.FONT_HERSHEY_SIMPLEX, font_scale, (0, 0, 0), thick + 2, cv2.LINE_AA)
-        cv2.putText(canvas, caption, org, cv2.FONT_HERSHEY_SIMPLEX, font_scale, (255, 255, 255), thick, cv2.LINE_AA)
+        cv2.putText(
+            canvas,
+            caption,
+            org,
+            cv2.FONT_HERSHEY_SIMPLEX,
+            font_scale,
+            (0, 0, 0),
+            thick + 2,
+            cv2.LINE_AA,
+        )
+        cv2.putText(
+            canvas,
+            caption,
+            org,
+            cv2.FONT_HERSHEY_SIMPLEX,
+            font_scale,
+            (255, 255, 255),
+            thick,
+            cv2.LINE_AA,
+        )
     return canvas
 
 
@@ -152,7 +177,9 @@ def _plan_inputs(paths: Sequence[str | Path]) -> list[_Input]:
     return out
 
 
-def _frames(inp: _Input, opts: SegmentOptions) -> Iterator[tuple[int | None, float | None, str, NDArray[np.uint8]]]:
+def _frames(
+    inp: _Input, opts: SegmentOptions
+) -> Iterator[tuple[int | None, float | None, str, NDArray[np.uint8]]]:
     if not inp.video:
         yield None, None, inp.label, read_image(inp.path)
         return
@@ -174,12 +201,14 @@ def segment_files(
     options: SegmentOptions = SegmentOptions(),
     *,
     progress: ProgressFn | None = None,
+    lut_progress: ProgressFn | None = None,
     on_frame: Callable[[dict[str, Any]], None] | None = None,
 ) -> SegmentSummary:
     """Segment every image / sampled video frame of ``paths`` with ``sets``; write to ``out_dir``.
 
     All inputs are checked (existence, readable format) and the CSV target for existence before
-    anything is written, so bad input leaves ``out_dir`` untouched.
+    anything is written, so bad input leaves ``out_dir`` untouched. ``progress`` counts frames,
+    ``lut_progress`` the colour-table build (only when the table is not cached yet).
     """
     opts = options
     if opts.image_format not in ("jpg", "jpeg", "png"):
@@ -201,11 +230,14 @@ def segment_files(
             if inp.video:
                 continue
             for s in sets:
-                for f in (out / f"{inp.label}_{s.name}_mask.png", out / f"{inp.label}_{s.name}.{ext}"):
+                for f in (
+                    out / f"{inp.label}_{s.name}_mask.png",
+                    out / f"{inp.label}_{s.name}.{ext}",
+                ):
                     if f.exists():
                         raise OutputExistsError(f"{f} exists (use --overwrite to replace it)")
 
-    seg = LutSegmenter(list(sets), cache_dir=opts.cache_dir)
+    seg = LutSegmenter(list(sets), cache_dir=opts.cache_dir, progress=lut_progress)
     summary = SegmentSummary(out_dir=out)
     done = 0
     for inp in inputs:
@@ -216,7 +248,9 @@ def segment_files(
             within = canopy_mask(veg, radius_px=opts.canopy_px) if opts.canopy_px else None
             if opts.open_px or opts.min_area_px or within is not None:
                 masks = {
-                    n: postprocess(m, open_px=opts.open_px, min_area_px=opts.min_area_px, within=within)
+                    n: postprocess(
+                        m, open_px=opts.open_px, min_area_px=opts.min_area_px, within=within
+                    )
                     for n, m in raw.items()
                 }
             else:
@@ -241,14 +275,22 @@ def segment_files(
                 panels = []
                 for n, m in masks.items():
                     mp = out / f"{label}_{n}_mask.png"
-                    write_bytes(mp, encode_image(m.astype(np.uint8) * np.uint8(255), "png"), overwrite=opts.overwrite)
+                    write_bytes(
+                        mp,
+                        encode_image(m.astype(np.uint8) * np.uint8(255), "png"),
+                        overwrite=opts.overwrite,
+                    )
                     mi = masked_image(image, m)
                     ip = out / f"{label}_{n}.{ext}"
                     write_bytes(ip, encode_image(mi, ext), overwrite=opts.overwrite)
                     summary.files += [mp, ip]
                     panels.append((f"{n}: {100 * sc[f'{n}_frac']:.1f}% dry", mi))
                 mo = out / f"{label}_montage.{ext}"
-                write_bytes(mo, encode_image(montage(image, panels, tile_px=opts.montage_tile_px), ext), overwrite=opts.overwrite)
+                write_bytes(
+                    mo,
+                    encode_image(montage(image, panels, tile_px=opts.montage_tile_px), ext),
+                    overwrite=opts.overwrite,
+                )
                 summary.files.append(mo)
             done += 1
             summary.n_frames = done
@@ -256,7 +298,9 @@ def segment_files(
                 on_frame(row)
             if progress is not None:
                 progress(done, None, "frames")
-    columns = list(SCORE_COLUMNS) + [f"{n}_{k}" for n in seg.names for k in ("frac", "veg_frac", "px")]
+    columns = list(SCORE_COLUMNS) + [
+        f"{n}_{k}" for n in seg.names for k in ("frac", "veg_frac", "px")
+    ]
     with atomic_open(csv_path, "w", overwrite=opts.overwrite) as fh:
         w = csv.DictWriter(fh, fieldnames=columns, lineterminator="\n")
         w.writeheader()
@@ -273,6 +317,7 @@ def _fmt(v: Any) -> Any:
 
 
 # --- calibrate ---------------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class LabelSource:
@@ -351,7 +396,9 @@ def calibrate_files(
     from tarspot.color.thresholds import load_all, save_createmask, save_toml
 
     if import_path is None and not train:
-        raise InputError("nothing to calibrate from: give labelled images (--pair / --labelme) or --import")
+        raise InputError(
+            "nothing to calibrate from: give labelled images (--pair / --labelme) or --import"
+        )
     tr = load_labelled(train, positive_labels=positive_labels)
     va = load_labelled(validate, positive_labels=positive_labels)
     fits: list[SpaceFit] = []
@@ -368,13 +415,19 @@ def calibrate_files(
                 )
             )
     else:
-        prov = (
-            f"tarspot calibrate ({metric}) on "
-            + "; ".join(Path(s.describe()).name if s.labelme else s.describe() for s in train)
+        prov = f"tarspot calibrate ({metric}) on " + "; ".join(
+            Path(s.describe()).name if s.labelme else s.describe() for s in train
         )
         fits = list(
-            calibrate(tr, spaces=spaces, metric=metric, name=name, validate=va, provenance=prov,
-                      progress=progress)
+            calibrate(
+                tr,
+                spaces=spaces,
+                metric=metric,
+                name=name,
+                validate=va,
+                provenance=prov,
+                progress=progress,
+            )
         )
     out = Path(out_dir)
     targets: list[tuple[Any, Path, str]] = []

@@ -138,15 +138,48 @@ def vegetation_index(image: NDArray[np.uint8], *, index: str = "exg") -> NDArray
     return ratio(2 * G - R - B, 2 * G + R + B)  # gli
 
 
+_VEG_LUTS: dict[tuple[str, float], NDArray[np.uint8]] = {}
+_VEG_LUT_MIN_PX: Final = 1 << 20
+
+
+def _veg_lut(index: str, t: float) -> NDArray[np.uint8]:
+    """0/1 per colour ``r | g << 8 | b << 16``: the same float32 index evaluated on the cube."""
+    key = (index, t)
+    lut = _VEG_LUTS.get(key)
+    if lut is None:
+        from tarspot.color.lut import N_COLOURS, colours
+
+        lut = np.empty(N_COLOURS, dtype=np.uint8)
+        step = 1 << 22
+        for start in range(0, N_COLOURS, step):
+            cube = colours(start, start + step).reshape(1, -1, 3)
+            lut[start : start + step] = (vegetation_index(cube, index=index) > t)[0]
+        lut.setflags(write=False)
+        if len(_VEG_LUTS) >= 4:
+            _VEG_LUTS.pop(next(iter(_VEG_LUTS)))
+        _VEG_LUTS[key] = lut
+    return lut
+
+
 def vegetation_mask(
     image: NDArray[np.uint8], *, index: str = "exg", threshold: float | None = None
 ) -> NDArray[np.bool_]:
     """Green-vegetation mask: ``vegetation_index(image, index) > threshold`` (H, W) bool.
 
-    The default threshold per index is in :data:`VEG_INDICES` (ExG > 0.1).
+    The default threshold per index is in :data:`VEG_INDICES` (ExG > 0.1). Large images go
+    through a per-colour table of the same computation (built once per index and threshold,
+    ~1 s), so the result is identical and a 4K frame costs one lookup.
     """
-    t = VEG_INDICES[index.lower()] if threshold is None else float(threshold)
-    return vegetation_index(image, index=index) > t
+    key = index.lower()
+    if key not in VEG_INDICES:
+        raise ValueError(f"unknown vegetation index {index!r} (one of {', '.join(VEG_INDICES)})")
+    t = VEG_INDICES[key] if threshold is None else float(threshold)
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[0] * img.shape[1] >= _VEG_LUT_MIN_PX and img.dtype == np.uint8:
+        from tarspot.color.lut import lookup
+
+        return lookup(img, _veg_lut(key, t)).view(np.bool_)
+    return vegetation_index(img, index=key) > t
 
 
 def canopy_mask(vegetation: NDArray[np.bool_], *, radius_px: int = 15) -> NDArray[np.bool_]:

@@ -205,8 +205,15 @@ def convert(rgb: NDArray[np.uint8], space: str) -> NDArray[Any]:
     try:
         fn = _CONVERTERS[space]
     except KeyError:
-        raise ValueError(f"unknown colour space {space!r} (expected one of {', '.join(SPACES)})") from None
+        raise ValueError(
+            f"unknown colour space {space!r} (expected one of {', '.join(SPACES)})"
+        ) from None
     return fn(rgb)
 
 
-_CONVERTERS: Final[dict[str, Any]] = {"rgb": rgb2rgb, "hsv": rgb2hsv, "ycbcr": rgb2ycbcr, "lab": rgb2lab}
+_CONVERTERS: Final[dict[str, Any]] = {
+    "rgb": rgb2rgb,
+    "hsv": rgb2hsv,
+    "ycbcr": rgb2ycbcr,
+    "lab": rgb2lab,
+}

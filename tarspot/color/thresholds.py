@@ -81,9 +81,7 @@ class ThresholdSet:
                 "(it is used in file names and CSV columns)"
             )
         if self.space not in SPACES:
-            raise ThresholdError(
-                f"{where}: space {self.space!r} is not one of {', '.join(SPACES)}"
-            )
+            raise ThresholdError(f"{where}: space {self.space!r} is not one of {', '.join(SPACES)}")
         lo = _three(self.lo, where, "lo")
         hi = _three(self.hi, where, "hi")
         object.__setattr__(self, "lo", lo)
@@ -126,15 +124,25 @@ class ThresholdSet:
     def key(self) -> str:
         """A hex digest of what decides the mask (space, bounds, wrap, invert), not of the name."""
         payload = json.dumps(
-            [self.space, [float(v).hex() for v in self.lo], [float(v).hex() for v in self.hi],
-             self.hue_wrap, self.invert]
+            [
+                self.space,
+                [float(v).hex() for v in self.lo],
+                [float(v).hex() for v in self.hi],
+                self.hue_wrap,
+                self.invert,
+            ]
         )
         return hashlib.sha256(payload.encode()).hexdigest()
 
     def mask_values(self, values: NDArray[Any]) -> NDArray[np.bool_]:
         """Mask of converted colour values ``(..., 3)`` in this set's space (reference semantics)."""
         c = [values[..., k] for k in range(3)]
-        m1 = (c[1] >= self.lo[1]) & (c[1] <= self.hi[1]) & (c[2] >= self.lo[2]) & (c[2] <= self.hi[2])
+        m1 = (
+            (c[1] >= self.lo[1])
+            & (c[1] <= self.hi[1])
+            & (c[2] >= self.lo[2])
+            & (c[2] <= self.hi[2])
+        )
         if self.hue_wrap:
             m0 = (c[0] >= self.lo[0]) | (c[0] <= self.hi[0])
         else:
@@ -184,8 +192,16 @@ def _three(v: Any, where: str, label: str) -> tuple[float, float, float]:
 
 # --- TOML --------------------------------------------------------------------------------------
 
-_TOP_KEYS: Final = {"tarspot_thresholds", "name", "space", "hue_wrap", "invert", "provenance",
-                    "bounds", "notes"}
+_TOP_KEYS: Final = {
+    "tarspot_thresholds",
+    "name",
+    "space",
+    "hue_wrap",
+    "invert",
+    "provenance",
+    "bounds",
+    "notes",
+}
 
 
 def parse_toml(text: str, *, source: str = "<string>") -> ThresholdSet:
@@ -219,7 +235,9 @@ def from_dict(doc: dict[str, Any], *, source: str = "<dict>") -> ThresholdSet:
         raise ThresholdError(f"{source}: missing key 'space' (one of {', '.join(SPACES)})")
     space = doc["space"].lower()
     if space not in SPACES:
-        raise ThresholdError(f"{source}: key 'space' = {doc['space']!r} is not one of {', '.join(SPACES)}")
+        raise ThresholdError(
+            f"{source}: key 'space' = {doc['space']!r} is not one of {', '.join(SPACES)}"
+        )
     bounds = doc.get("bounds")
     if not isinstance(bounds, dict):
         raise ThresholdError(
@@ -238,7 +256,9 @@ def from_dict(doc: dict[str, Any], *, source: str = "<dict>") -> ThresholdSet:
             or len(v) != 2
             or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
         ):
-            raise ThresholdError(f"{source}: key 'bounds.{ch}' must be [min, max] numbers, got {v!r}")
+            raise ThresholdError(
+                f"{source}: key 'bounds.{ch}' must be [min, max] numbers, got {v!r}"
+            )
         lo.append(float(v[0]))
         hi.append(float(v[1]))
     if got:
@@ -246,7 +266,9 @@ def from_dict(doc: dict[str, Any], *, source: str = "<dict>") -> ThresholdSet:
             f"{source}: unknown key 'bounds.{next(iter(got))}' for space {space!r} "
             f"(channels: {', '.join(chans)})"
         )
-    name = doc.get("name") or (Path(source).stem if source and not source.startswith("<") else space)
+    name = doc.get("name") or (
+        Path(source).stem if source and not source.startswith("<") else space
+    )
     return ThresholdSet(
         name=name,
         space=space,
@@ -300,7 +322,9 @@ def save_toml(ts: ThresholdSet, path: str | os.PathLike[str], *, overwrite: bool
 _NUM: Final = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _FUNC_RE: Final = re.compile(r"^[ \t]*function\b[^\n=]*=\s*(\w+)\s*\(", re.MULTILINE)
 _ASSIGN_RE: Final = re.compile(rf"\b(\w+)\s*=\s*({_NUM})\s*;")
-_CMP_RE: Final = re.compile(rf"\w+\s*\(\s*:\s*,\s*:\s*,\s*([123])\s*\)\s*(>=|<=|>|<)\s*(\w+|{_NUM})")
+_CMP_RE: Final = re.compile(
+    rf"\w+\s*\(\s*:\s*,\s*:\s*,\s*([123])\s*\)\s*(>=|<=|>|<)\s*(\w+|{_NUM})"
+)
 _CHANNEL_VAR_RE: Final = re.compile(rf"\bchannel([123])(Min|Max)\w*\s*=\s*({_NUM})\s*;")
 
 
@@ -320,7 +344,7 @@ def _split_functions(text: str) -> list[tuple[str, str]]:
     parts = []
     for i, m in enumerate(starts):
         end = starts[i + 1].start() if i + 1 < len(starts) else len(text)
-        parts.append((m.group(1), text[m.start():end]))
+        parts.append((m.group(1), text[m.start() : end]))
     return parts
 
 
@@ -331,7 +355,8 @@ def _detect_space(code: str, where: str) -> str:
     if re.search(r"applycform", code) and re.search(r"srgb2lab", code, re.IGNORECASE):
         log.warning(
             "%s: old-style export (makecform srgb2lab + applycform); tarspot applies rgb2lab, "
-            "which is close to but not bit-identical with the ICC path", where
+            "which is close to but not bit-identical with the ICC path",
+            where,
         )
         return "lab"
     if re.search(r"\bI\s*=\s*\w+\s*;", code):
@@ -342,7 +367,9 @@ def _detect_space(code: str, where: str) -> str:
     )
 
 
-def _parse_one(func: str, body: str, where: str) -> tuple[str, list[float], list[float], bool, bool]:
+def _parse_one(
+    func: str, body: str, where: str
+) -> tuple[str, list[float], list[float], bool, bool]:
     if re.search(r"\bpolyBW\b|\bapplyPolygons\b|\brotateColorSpace\b", body):
         raise FormatError(
             f"{where}: function {func} uses point-cloud polygon selections (polyBW/applyPolygons); "
@@ -392,16 +419,26 @@ def _parse_one(func: str, body: str, where: str) -> tuple[str, list[float], list
     hi_f = [float(v) for v in hi if v is not None]
     for k in range(3):
         if strict_lo[k]:
-            lo_f[k] = math.floor(lo_f[k]) + 1.0 if space in INTEGER_SPACES else math.nextafter(lo_f[k], math.inf)
+            lo_f[k] = (
+                math.floor(lo_f[k]) + 1.0
+                if space in INTEGER_SPACES
+                else math.nextafter(lo_f[k], math.inf)
+            )
         if strict_hi[k]:
-            hi_f[k] = math.ceil(hi_f[k]) - 1.0 if space in INTEGER_SPACES else math.nextafter(hi_f[k], -math.inf)
+            hi_f[k] = (
+                math.ceil(hi_f[k]) - 1.0
+                if space in INTEGER_SPACES
+                else math.nextafter(hi_f[k], -math.inf)
+            )
     # Hue wrap-around: channel-1 clause joined with '|'.
     wrap = bool(
         re.search(r"\(\s*\w+\s*\(\s*:\s*,\s*:\s*,\s*1\s*\)\s*>=?\s*[\w.+-]+\s*\)\s*\|", code)
         or re.search(r"\|\s*\(?\s*\w+\s*\(\s*:\s*,\s*:\s*,\s*1\s*\)\s*<", code)
     )
     if wrap and space != "hsv":
-        raise FormatError(f"{where}: function {func} ORs channel 1 but the space is {space}, not hsv")
+        raise FormatError(
+            f"{where}: function {func} ORs channel 1 but the space is {space}, not hsv"
+        )
     if space == "hsv" and not wrap and lo_f[0] > hi_f[0]:
         raise FormatError(
             f"{where}: function {func} has channel1Min {lo_f[0]:g} > channel1Max {hi_f[0]:g} without "
@@ -410,19 +447,24 @@ def _parse_one(func: str, body: str, where: str) -> tuple[str, list[float], list
     invert = bool(re.search(r"\bBW\s*=\s*~\s*(?:BW|sliderBW)\b", code))
     # Exports made from a double image carry RGB/YCbCr thresholds on a 0..1 scale.
     float_input = bool(re.search(r"\bmat2gray\s*\(|\bisnan\s*\(", code))
-    if space in INTEGER_SPACES and max(lo_f + hi_f) <= 1.0 and (
-        float_input or any(not float(v).is_integer() for v in lo_f + hi_f)
+    if (
+        space in INTEGER_SPACES
+        and max(lo_f + hi_f) <= 1.0
+        and (float_input or any(not float(v).is_integer() for v in lo_f + hi_f))
     ):
         log.warning(
             "%s: thresholds of function %s are on a 0..1 scale (exported from a double image); "
-            "scaling them to 0..255 for uint8 images", where, func
+            "scaling them to 0..255 for uint8 images",
+            where,
+            func,
         )
         lo_f = [v * 255.0 for v in lo_f]
         hi_f = [v * 255.0 for v in hi_f]
         if space == "ycbcr":
             log.warning(
                 "%s: for double images MATLAB does not round YCbCr; masks may differ from MATLAB "
-                "by up to half a level at the bounds", where
+                "by up to half a level at the bounds",
+                where,
             )
     return space, lo_f, hi_f, wrap, invert
 
@@ -482,6 +524,7 @@ def read_createmask(path: str | os.PathLike[str]) -> tuple[ThresholdSet, ...]:
 
 # --- createMask.m export -----------------------------------------------------------------------
 
+
 def _mnum(v: float) -> str:
     s = f"{v:.3f}"
     return s if float(s) == v else repr(float(v))
@@ -495,8 +538,12 @@ def to_createmask(ts: ThresholdSet, *, function: str = "createMask") -> str:
     """
     if not re.fullmatch(r"[A-Za-z]\w{0,62}", function):
         raise ValueError(f"not a valid MATLAB function name: {function!r}")
-    conv = {"rgb": "I = RGB;", "hsv": "I = rgb2hsv(RGB);", "ycbcr": "I = rgb2ycbcr(RGB);",
-            "lab": "I = rgb2lab(RGB);"}[ts.space]
+    conv = {
+        "rgb": "I = RGB;",
+        "hsv": "I = rgb2hsv(RGB);",
+        "ycbcr": "I = rgb2ycbcr(RGB);",
+        "lab": "I = rgb2lab(RGB);",
+    }[ts.space]
     date = _dt.date.today().strftime("%d-%b-%Y")
     lines = [
         f"function [BW,maskedRGBImage] = {function}(RGB)",
@@ -563,6 +610,7 @@ def save_createmask(
 
 # --- loading -----------------------------------------------------------------------------------
 
+
 def _read_text(p: Path) -> str:
     if not p.exists():
         raise InputError(f"{p}: no such file")
@@ -619,7 +667,12 @@ _PAPER_FILES: Final = ("rgb.toml", "hsv.toml", "ycbcr.toml", "lab.toml")
 def _shipped_dir_text(name: str) -> tuple[str, str]:
     """Text and source label of a shipped threshold file (package data, else the repo copy)."""
     try:
-        res = importlib.resources.files("tarspot").joinpath("data").joinpath("thresholds").joinpath(name)
+        res = (
+            importlib.resources.files("tarspot")
+            .joinpath("data")
+            .joinpath("thresholds")
+            .joinpath(name)
+        )
         if res.is_file():
             return res.read_text(encoding="utf-8"), f"tarspot:thresholds/{name}"
     except (ModuleNotFoundError, FileNotFoundError, NotADirectoryError, OSError):
@@ -656,7 +709,11 @@ def paper_sets() -> tuple[ThresholdSet, ...]:
 
 
 def resolve_sets(
-    spec: None | str | os.PathLike[str] | ThresholdSet | Sequence[str | os.PathLike[str] | ThresholdSet],
+    spec: None
+    | str
+    | os.PathLike[str]
+    | ThresholdSet
+    | Sequence[str | os.PathLike[str] | ThresholdSet],
 ) -> tuple[ThresholdSet, ...]:
     """Turn a user's threshold specification into sets.
 
