@@ -149,3 +149,14 @@ def test_segment_plan_covers_the_video_in_order() -> None:
     assert plan_segments(150.0, 120.0) == [(0.0, float("inf"))]  # < 1.5x: not worth a split
     assert len(plan_segments(185.0, 120.0)) == 2
     assert plan_segments(float("nan"), 60.0) == [(0.0, float("inf"))]
+
+
+def test_auto_split_balances_flights_over_workers() -> None:
+    from tarspot.batch.segments import _lpt_makespan, auto_split_s
+
+    assert auto_split_s([60, 60, 60], 2) == 30.0  # 6 halves: 3 per worker instead of 2 + 1
+    assert auto_split_s([600], 2) == 300.0  # one long video: one half per worker
+    assert auto_split_s([60, 60], 2) is None  # already balanced: a split only adds overhead
+    assert auto_split_s([60, 60, 60], 1) is None
+    assert auto_split_s([], 4) is None
+    assert _lpt_makespan([5, 4, 3, 3, 3], 2) == 9.0

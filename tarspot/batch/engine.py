@@ -139,7 +139,7 @@ def run_batch(
     client: Any,
     cluster: ClusterInfo | None = None,
     overwrite: bool = False,
-    split_s: float | None = None,
+    split_s: float | str | None = None,
     progress: ProgressFn | None = None,
     on_status: Callable[[BatchStatus], None] | None = None,
     on_flight: Callable[[FlightOutcome], None] | None = None,
@@ -159,9 +159,12 @@ def run_batch(
         Where to run (:func:`tarspot.batch.open_client`).
     overwrite : bool
         Recompute every flight even when complete; allow writing into a non-batch folder.
-    split_s : float, optional
+    split_s : float or "auto", optional
         Split each video longer than ``1.5 × split_s`` into segments of about ``split_s`` seconds,
         analyzed as separate tasks and merged in order (needs ``AnalyzeOptions.time_range_s``).
+        ``"auto"``: the segment length that best balances the flights to run over the cluster's
+        worker threads (:func:`tarspot.batch.segments.auto_split_s`), or no split. A split flight
+        equals the unsplit one except at segment boundaries (docs/scale.md).
     progress : callable, optional
         ``progress(frames_done, frames_total, "frames")`` across all workers.
     on_status, on_flight : callable, optional
@@ -211,17 +214,30 @@ def run_batch(
     outcomes: dict[str, FlightOutcome] = {}
     flight_futures: dict[str, Any] = {}
     try:
+        todo: list[FlightSpec] = []
         for spec in manifest.flights:
             fdir = out / "flights" / spec.flight_id
-            fp = spec.fingerprint()
-            rec = None if overwrite else is_complete(fdir, fp)
+            rec = None if overwrite else is_complete(fdir, spec.fingerprint())
             if rec is not None:
                 outcomes[spec.flight_id] = FlightOutcome(
                     flight_id=spec.flight_id, field=spec.field, date=spec.date,
                     status="skipped", out_dir=str(fdir), summary=rec.get("summary"),
                     source=spec.source, worker=rec.get("worker"))
-                continue
-            plan = seg.plan_for(spec, split_s) if split_s else None
+            else:
+                todo.append(spec)
+        spans: dict[str, tuple[float, float] | None] = {}
+        split_len: float | None = None
+        if split_s == "auto":
+            spans = {s.flight_id: seg.video_duration_s(s) for s in todo}
+            threads = int(sum(client.nthreads().values())) or 1
+            split_len = seg.auto_split_s([v[0] for v in spans.values() if v], threads)
+            log.info("auto split: %s", f"{split_len:.1f} s segments" if split_len else "no split")
+        elif split_s is not None:
+            split_len = float(split_s)
+        for spec in todo:
+            fdir = out / "flights" / spec.flight_id
+            fp = spec.fingerprint()
+            plan = seg.plan_for(spec, split_len, spans.get(spec.flight_id)) if split_len else None
             if plan:
                 flight_futures[spec.flight_id] = seg.submit_split(
                     client, spec, str(fdir), plan, token=token, force=overwrite,
@@ -297,7 +313,7 @@ def run_batch(
         "cluster": cluster.address if cluster else None,
         "workers": cluster.n_workers if cluster else None,
         "dashboard": cluster.dashboard if cluster else None,
-        "split_s": split_s,
+        "split_s": split_s if split_s != "auto" else f"auto ({split_len or 0:.1f} s)",
         "finished_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "elapsed_s": round(elapsed, 2),
     }

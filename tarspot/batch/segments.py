@@ -47,6 +47,57 @@ def plan_segments(duration_s: float, split_s: float, *, start_s: float = 0.0
     return [(edges[k], edges[k + 1]) for k in range(n)]
 
 
+def _lpt_makespan(tasks: Sequence[float], workers: int) -> float:
+    """Longest-processing-time-first schedule length of ``tasks`` on ``workers`` (what Dask's
+    scheduler approximates for independent tasks of known size)."""
+    load = [0.0] * max(1, workers)
+    for t in sorted(tasks, reverse=True):
+        i = load.index(min(load))
+        load[i] += t
+    return max(load)
+
+
+def auto_split_s(durations_s: Sequence[float], workers: int, *, overhead_s: float = 5.0,
+                 max_pieces: int = 16) -> float | None:
+    """A segment length that balances ``durations_s`` over ``workers``, or None (no split pays).
+
+    Tries segment lengths ``d_max / k`` for k = 1..max_pieces and keeps the one with the
+    smallest estimated wall time: the LPT makespan of the resulting tasks plus ``overhead_s``
+    (seconds of video-equivalent work: setup, flight-level finish) per extra task spread over
+    the workers. Three equal flights on two workers: halves (6 tasks, 1.5 flights per worker)
+    instead of a 2 + 1 imbalance.
+    """
+    d = [float(x) for x in durations_s if x and math.isfinite(x) and x > 0]
+    if not d or workers <= 1:
+        return None
+    dmax = max(d)
+    best: tuple[float, float | None] = (_lpt_makespan(d, workers), None)
+    for k in range(2, max_pieces + 1):
+        L = dmax / k
+        tasks: list[float] = []
+        extra = 0
+        for x in d:
+            n = len(plan_segments(x, L))
+            tasks += [x / n] * n
+            extra += n - 1
+        est = _lpt_makespan(tasks, workers) + overhead_s * extra / workers
+        if est < best[0] - 1e-9:
+            best = (est, L)
+    return best[1]
+
+
+def video_duration_s(spec: FlightSpec) -> tuple[float, float] | None:
+    """(duration, start) of a flight's video on the joined timeline, or None if unreadable here."""
+    try:
+        from tarspot.video.reader import open_video
+
+        v = open_video(spec.video)
+        return float(v.duration_s), float(getattr(v, "start_s", 0.0) or 0.0)
+    except Exception as e:  # unreadable here: the flight task will report the real error
+        log.info("cannot read the duration of %s (%s)", spec.flight_id, e)
+        return None
+
+
 def supports_time_range() -> bool:
     """True when ``AnalyzeOptions`` has the ``time_range_s`` field a split needs."""
     try:
@@ -56,22 +107,21 @@ def supports_time_range() -> bool:
     return "time_range_s" in {f.name for f in dataclasses.fields(AnalyzeOptions)}
 
 
-def plan_for(spec: FlightSpec, split_s: float | None) -> list[tuple[float, float]] | None:
-    """The segments of ``spec`` for ``split_s``, or None to run it as one task."""
+def plan_for(spec: FlightSpec, split_s: float | None,
+             span: tuple[float, float] | None = None) -> list[tuple[float, float]] | None:
+    """The segments of ``spec`` for ``split_s``, or None to run it as one task.
+
+    ``span`` is the video's (duration, start) if already known.
+    """
     if not split_s:
         return None
     if not supports_time_range():
         log.warning("--split-s ignored: this tarspot's AnalyzeOptions has no time_range_s field")
         return None
-    try:
-        from tarspot.video.reader import open_video
-
-        v = open_video(spec.video)
-        duration, start = float(v.duration_s), float(getattr(v, "start_s", 0.0) or 0.0)
-    except Exception as e:  # unreadable here: let the flight task report the real error
-        log.info("cannot plan segments of %s (%s): running it whole", spec.flight_id, e)
+    span = span or video_duration_s(spec)
+    if span is None:
         return None
-    plan = plan_segments(duration, split_s, start_s=start)
+    plan = plan_segments(span[0], split_s, start_s=span[1])
     return plan if len(plan) > 1 else None
 
 

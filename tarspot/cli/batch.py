@@ -17,7 +17,7 @@ Examples:
   tarspot batch season.csv --out out/season
   tarspot batch season.toml --workers 2 --out out/season
   tarspot batch season.csv --scheduler tcp://10.0.0.5:8786 --out /shared/out/season
-  tarspot batch long.csv --workers 2 --split-s 120 --out out/long
+  tarspot batch long.csv --workers 2 --split-s auto --out out/long
 
 \b
 Manifest (CSV; TOML: [defaults] + [[flight]] tables with the same keys):
@@ -44,6 +44,20 @@ def _parse_options(pairs: tuple[str, ...]) -> dict[str, str]:
             raise InputError(f"--option {p!r}: empty key")
         out[k.strip()] = v.strip()
     return out
+
+
+def _parse_split(value: str | None) -> float | str | None:
+    if value is None:
+        return None
+    if value.strip().lower() == "auto":
+        return "auto"
+    try:
+        v = float(value)
+    except ValueError:
+        raise InputError(f"--split-s: expected seconds or 'auto', got {value!r}") from None
+    if not v >= 1.0:
+        raise InputError(f"--split-s: segments must be at least 1 s, got {value}")
+    return v
 
 
 def _quiet_dask(verbose: int) -> None:
@@ -100,16 +114,17 @@ class _StatusLine:
                    "[default: one per CPU].")
 @click.option("--scheduler", default=None, metavar="tcp://HOST:8786",
               help="Attach to a running Dask scheduler (default: $DASK_SCHEDULER_ADDRESS if set).")
-@click.option("--split-s", type=click.FloatRange(min=1.0), default=None, metavar="SECONDS",
+@click.option("--split-s", default=None, metavar="SECONDS|auto",
               help="Split videos longer than 1.5x this into segments of about this length, "
-                   "analyzed as separate tasks (speeds up few long flights on many workers).")
+                   "analyzed as separate tasks and merged in order (few long flights on many "
+                   "workers); 'auto' picks the length that balances the flights over the workers.")
 @click.option("--option", "options", multiple=True, metavar="KEY=VALUE",
               help="Analyze option for every flight (manifest values win), e.g. --option space=hsv.")
 @click.option("--no-dashboard", is_flag=True, help="Do not serve the Dask dashboard locally.")
 @overwrite_option
 @json_option
 def command(manifest: Path, out_dir: Path | None, workers: int | None, scheduler: str | None,
-            split_s: float | None, options: tuple[str, ...], no_dashboard: bool,
+            split_s: str | None, options: tuple[str, ...], no_dashboard: bool,
             overwrite: bool, as_json: bool) -> None:
     """Analyze every flight of MANIFEST on Dask, then merge them per field and date.
 
@@ -127,6 +142,7 @@ def command(manifest: Path, out_dir: Path | None, workers: int | None, scheduler
 
     verb = verbosity()
     _quiet_dask(verb.verbose)
+    split = _parse_split(split_s)
     m = read_manifest(manifest, defaults=_parse_options(options))
     out = out_dir if out_dir is not None else Path("tarspot-out") / manifest.stem
     line = _StatusLine(verb.progress)
@@ -141,7 +157,7 @@ def command(manifest: Path, out_dir: Path | None, workers: int | None, scheduler
                        err=True)
         try:
             result = run_batch(m, out, client=client, cluster=info, overwrite=overwrite,
-                               split_s=split_s, on_status=line.status, on_flight=line.flight)
+                               split_s=split, on_status=line.status, on_flight=line.flight)
         finally:
             line.close()
     summary = result.summary()
