@@ -159,4 +159,4 @@ def test_auto_split_balances_flights_over_workers() -> None:
     assert auto_split_s([60, 60], 2) is None  # already balanced: a split only adds overhead
     assert auto_split_s([60, 60, 60], 1) is None
     assert auto_split_s([], 4) is None
-    assert _lpt_makespan([5, 4, 3, 3, 3], 2) == 9.0
+    assert _lpt_makespan([5, 4, 3, 3, 3], 2) == 10.0  # LPT: 5+3+... (optimum 9, LPT is greedy)
