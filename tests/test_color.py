@@ -259,6 +259,17 @@ def test_lut_disk_cache_keyed_by_content(
         assert z["lut"].shape == (N_COLOURS,)
 
 
+def test_segmenter_pickles_without_its_table(seg: LutSegmenter) -> None:
+    import pickle
+
+    blob = pickle.dumps(seg)
+    assert len(blob) < 100_000  # the sets, not the 16 MiB table
+    back = pickle.loads(blob)
+    assert back.names == seg.names and np.array_equal(back.lut, seg.lut)
+    img = real_looking(120, 160)
+    assert all(np.array_equal(back.masks(img)[n], seg.masks(img)[n]) for n in seg.names)
+
+
 def test_lut_unwritable_cache_dir_still_works(tmp_path: Path) -> None:
     if os.geteuid() == 0:
         # root ignores permissions: use a path under a regular file instead

@@ -100,7 +100,8 @@ def test_segment_image_outputs_match_reference(tmp_path: Path, capsys) -> None:
 
 def test_segment_with_createmask_and_space_filter(tmp_path: Path, capsys) -> None:
     img = field_image(seed=3)
-    src = write_rgb(tmp_path / "a.png", img)
+    (tmp_path / "imgs").mkdir()
+    src = write_rgb(tmp_path / "imgs" / "a.png", img)
     d = tmp_path / "matlab"
     d.mkdir()
     for i, s in enumerate(paper_sets()):
@@ -149,7 +150,21 @@ def test_segment_with_createmask_and_space_filter(tmp_path: Path, capsys) -> Non
     saved = cv2.imread(str(out / "a_3_lab_mask.png"), cv2.IMREAD_UNCHANGED) > 0
     assert np.array_equal(saved, postprocess(ref, open_px=1, min_area_px=5))
     code, _, err = run(
-        ["segment", str(src), "-t", str(d), "--space", "hsv", "--out", str(tmp_path / "h")], capsys
+        [
+            "segment",
+            str(tmp_path / "imgs"),
+            "-t",
+            str(d),
+            "--space",
+            "hsv",
+            "--out",
+            str(tmp_path / "h"),
+            "--min-area-m2",
+            "0.0004",
+            "--gsd-m",
+            "0.01",
+        ],
+        capsys,
     )
     assert code == 0 and sorted(p.name for p in (tmp_path / "h").glob("*_mask.png")) == [
         "a_1_hsv_mask.png"
@@ -213,6 +228,12 @@ def test_segment_bad_input_exit_2_nothing_written(tmp_path: Path, capsys) -> Non
         code, _, err = run(["segment", *args, "--out", str(out)], capsys)
         assert code == 2 and needle in err, err
         assert not out.exists()
+    fake = tmp_path / "fake.mp4"
+    fake.write_bytes(b"\x00\x00\x00\x18ftypmp42" + b"\x00" * 64)
+    code, _, err = run(["segment", str(good), str(fake), "--out", str(out)], capsys)
+    assert code == 2 and "fake.mp4" in err and not out.exists()
+    code, _, err = run(["segment", str(good), "--min-area-m2", "0.01", "--out", str(out)], capsys)
+    assert code == 2 and "--gsd-m" in err and not out.exists()
     bad_toml = tmp_path / "bad.toml"
     bad_toml.write_text('space = "lab"\n[bounds]\nL = [38, 120]\na = [0, 1]\nb = [0, 1]\n')
     code, _, err = run(["segment", str(good), "-t", str(bad_toml), "--out", str(out)], capsys)

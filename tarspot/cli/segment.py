@@ -76,6 +76,18 @@ MATLAB's Color Thresholder with the same thresholds.
     help="Drop blobs smaller than this many pixels.",
 )
 @click.option(
+    "--min-area-m2",
+    type=click.FloatRange(min=0),
+    default=None,
+    help="Drop blobs smaller than this ground area in m^2 (needs --gsd-m).",
+)
+@click.option(
+    "--gsd-m",
+    type=click.FloatRange(min=0, min_open=True),
+    default=None,
+    help="Ground sample distance in metres per pixel, for --min-area-m2.",
+)
+@click.option(
     "--canopy-px",
     type=click.IntRange(min=1),
     default=None,
@@ -107,6 +119,8 @@ def command(
     frames: str | None,
     open_px: int,
     min_area_px: int,
+    min_area_m2: float | None,
+    gsd_m: float | None,
     canopy_px: int | None,
     veg_index: str,
     image_format: str,
@@ -116,7 +130,7 @@ def command(
     """Segment dry leaves in IMAGE_OR_VIDEO... with colour thresholds in RGB, HSV, YCbCr and Lab.
 
     Images are read with OpenCV (PNG, JPEG, TIFF, ...); videos (MP4/MOV, GoPro chapters joined)
-    are sampled with --every or --frames.
+    are sampled with --every or --frames; a directory stands for the images and videos in it.
     """
     from tarspot.cli.main import verbosity
     from tarspot.color.io import parse_frame_list
@@ -134,6 +148,8 @@ def command(
         frames=tuple(parse_frame_list(frames)) if frames is not None else None,
         open_px=open_px,
         min_area_px=min_area_px,
+        min_area_m2=min_area_m2,
+        gsd_m=gsd_m,
         canopy_px=canopy_px,
         veg_index=veg_index,
         image_format=image_format,

@@ -22,6 +22,9 @@ from tarspot.errors import FormatError, InputError
 log = logging.getLogger(__name__)
 
 VIDEO_EXTS: Final = frozenset({".mp4", ".mov", ".m4v", ".lrv", ".mkv", ".avi", ".webm", ".360"})
+IMAGE_EXTS: Final = frozenset(
+    {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp", ".jp2", ".pgm", ".ppm", ".pnm"}
+)
 _FRAME_SUFFIX: Final = re.compile(r"^(?P<path>.+)@(?P<index>\d+)$")
 
 
@@ -153,7 +156,13 @@ def read_labelme(
             raise FormatError(f"{p}: 'imageData' is not base64") from None
         image = decode_image(raw, what=f"{p} (imageData)")
     elif ref:
-        image = read_frame_or_image(str(p.parent / ref))
+        cand = p.parent / ref
+        if not split_frame_ref(str(cand))[0].exists():
+            # LabelMe files made on Windows or another machine: look beside the JSON.
+            alt = p.parent / Path(ref.replace("\\", "/")).name
+            if split_frame_ref(str(alt))[0].exists():
+                cand = alt
+        image = read_frame_or_image(str(cand))
     else:
         raise FormatError(f"{p}: LabelMe file has neither imageData nor imagePath")
     h, w = image.shape[:2]

@@ -330,7 +330,20 @@ class LutSegmenter:
         self.sets: tuple[ThresholdSet, ...] = resolved
         self.names: tuple[str, ...] = tuple(s.name for s in resolved)
         self.key = lut_key(resolved)
+        self._cache_dir = None if cache_dir is None else os.fspath(cache_dir)
+        self._use_cache = use_cache
         self.lut = get_lut(resolved, cache_dir=cache_dir, use_cache=use_cache, progress=progress)
+
+    def __getstate__(self) -> dict[str, object]:
+        # Ship the sets, not the 16 MiB table: a worker process loads it from its memory or disk
+        # cache (or builds it once) when unpickling.
+        state = dict(self.__dict__)
+        del state["lut"]
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self.lut = get_lut(self.sets, cache_dir=self._cache_dir, use_cache=self._use_cache)
 
     def bits(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """(H, W) uint8 with bit i set where pixel is in set i (order of :attr:`names`)."""

@@ -55,6 +55,8 @@ class SegmentOptions:
     frames: tuple[int, ...] | None = None
     open_px: int = 0
     min_area_px: int = 0
+    min_area_m2: float | None = None
+    gsd_m: float | None = None
     canopy_px: int | None = None
     veg_index: str = "exg"
     image_format: str = "jpg"
@@ -151,19 +153,41 @@ class _Input:
     label: str
 
 
+def _expand(paths: Sequence[str | Path]) -> list[Path]:
+    """Paths as given; a directory stands for the images and videos directly inside it."""
+    from tarspot.color.io import IMAGE_EXTS, VIDEO_EXTS
+
+    out: list[Path] = []
+    for raw in paths:
+        p = Path(raw)
+        if p.is_dir():
+            found = sorted(
+                f
+                for f in p.iterdir()
+                if f.is_file() and f.suffix.lower() in IMAGE_EXTS | VIDEO_EXTS
+            )
+            if not found:
+                raise InputError(f"{p}: directory holds no images or videos")
+            out += found
+        else:
+            out.append(p)
+    return out
+
+
 def _plan_inputs(paths: Sequence[str | Path]) -> list[_Input]:
     out: list[_Input] = []
     used: dict[str, int] = {}
-    for raw in paths:
-        p = Path(raw)
+    for p in _expand(paths):
         if not p.exists():
             raise InputError(f"{p}: no such file")
-        if p.is_dir():
-            raise InputError(f"{p}: is a directory, expected an image or a video")
         if p.stat().st_size == 0:
             raise InputError(f"{p}: file is empty")
         video = is_video(p)
-        if not video:
+        if video:
+            from tarspot.video.reader import open_video
+
+            open_video(p)  # raises a clear FormatError for an unreadable video, before any output
+        else:
             check_image_readable(p)
         label = _safe(p.stem)
         if label in used:
@@ -217,6 +241,8 @@ def segment_files(
         raise InputError(f"--every must be > 0 s (got {opts.every_s})")
     if opts.every_s is not None and opts.frames is not None:
         raise InputError("give either --every or --frames, not both")
+    if opts.min_area_m2 is not None and not (opts.gsd_m is not None and opts.gsd_m > 0):
+        raise InputError("--min-area-m2 needs --gsd-m (ground sample distance, metres per pixel)")
     inputs = _plan_inputs(paths)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -246,10 +272,15 @@ def segment_files(
             raw = seg.split(bits)
             veg = vegetation_mask(image, index=opts.veg_index)
             within = canopy_mask(veg, radius_px=opts.canopy_px) if opts.canopy_px else None
-            if opts.open_px or opts.min_area_px or within is not None:
+            if opts.open_px or opts.min_area_px or opts.min_area_m2 or within is not None:
                 masks = {
                     n: postprocess(
-                        m, open_px=opts.open_px, min_area_px=opts.min_area_px, within=within
+                        m,
+                        open_px=opts.open_px,
+                        min_area_px=opts.min_area_px,
+                        min_area_m2=opts.min_area_m2,
+                        gsd_m=opts.gsd_m,
+                        within=within,
                     )
                     for n, m in raw.items()
                 }
