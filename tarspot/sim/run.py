@@ -229,8 +229,8 @@ def simulate(
     k = 0
     code = 0
     builtin = isinstance(ctrl, BuiltinController)
-    if builtin:
-        cp, cs = ctrl.kernel_params()  # type: ignore[union-attr]
+    if isinstance(ctrl, BuiltinController):
+        cp, cs = ctrl.kernel_params()
     else:
         ctrl.reset()
         out = np.zeros(4)

@@ -276,7 +276,7 @@ def _coerce(tp: Any, v: Any, source: str, key: str) -> Any:
             return None
         return _coerce(args[0], v, source, key)
     if dataclasses.is_dataclass(tp):
-        return _build(tp, v, source, key + ".")
+        return _build(typing.cast(type, tp), v, source, key + ".")
     if tp is bool:
         if not isinstance(v, bool):
             raise InputError(f"{source}: {key} must be true or false, not {v!r}")

@@ -70,9 +70,16 @@ class Reference:
 
 
 class Leg(Protocol):
-    duration_s: float
-    phase: int
-    on_row: bool
+    """A piece of mission: position/velocity/acceleration at local times ``tau`` (s)."""
+
+    @property
+    def duration_s(self) -> float: ...
+
+    @property
+    def phase(self) -> int: ...
+
+    @property
+    def on_row(self) -> bool: ...
 
     def eval(self, tau: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]: ...
 
@@ -193,7 +200,7 @@ def sample(
     total = float(starts[-1])
     end = total if duration_s is None else float(duration_s)
     n = int(math.floor(end / period_s + 1e-9)) + 1
-    t = np.arange(n) * period_s
+    t = (np.arange(n) * period_s).astype(np.float64)
     pos = np.zeros((n, 3))
     vel = np.zeros((n, 3))
     acc = np.zeros((n, 3))

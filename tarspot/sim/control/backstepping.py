@@ -116,8 +116,9 @@ class BacksteppingGains:
         for k in d:
             if k not in known:
                 raise InputError(f"{source}: unknown key {k!r} (known: {', '.join(sorted(known))})")
+        kwargs: dict[str, Any] = {k: (v if k == "name" else float(v)) for k, v in d.items()}
         try:
-            return cls(**{k: (v if k == "name" else float(v)) for k, v in d.items()})
+            return cls(**kwargs)
         except (TypeError, ValueError) as e:
             raise InputError(f"{source}: {e}") from None
 
