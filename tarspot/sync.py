@@ -868,12 +868,20 @@ def align_trigger(
             a, b = 1.0, float(np.median(matched_t - matched_f))
     res = matched_t - (a * matched_f + b)
     rms = float(np.sqrt(np.mean(res**2)))
-    conf = float(
-        np.clip(min(1.0, len(matched_t) / 5.0) * (1.0 - min(rms / max(period, 1e-3), 1.0)), 0, 1)
-    )
+    # Captures of this camera line up with frames; unrelated events (photo triggers on a timer)
+    # land at random phases, whose RMS residual is period / sqrt(12) ~ 0.29 period.
+    frac = rms / period if np.isfinite(period) and period > 0 else 0.0
+    conf = float(np.clip(min(1.0, len(matched_t) / 5.0) * (1.0 - frac / 0.25), 0.0, 1.0))
+    if len(matched_t) >= 5 and frac > 0.2:
+        notes.append(
+            f"trigger: times do not line up with frames (residual {rms * 1e3:.1f} ms, "
+            f"{100 * frac:.0f} % of a frame): probably not captures of this camera"
+        )
+    if seed is None:
+        conf = min(conf, 0.5)  # the first-trigger = first-frame assumption cannot be verified
     notes.append(
         f"trigger: {len(matched_t)}/{len(tt)} triggers matched to frames "
-        f"({'seeded by ' + seed.method if seed is not None else 'first trigger = first frame'}); "
+        f"({'seeded by ' + seed.method if seed is not None else 'assuming the first trigger started the recording'}); "
         f"precision limited to the frame period"
     )
     return Alignment(

@@ -306,3 +306,15 @@ def test_plot_is_an_image() -> None:
     img = sync_plot(al, width=800, height=600)
     assert img.shape == (600, 800, 3) and img.dtype == np.uint8
     assert (img < 250).any()  # something was drawn
+
+
+def test_trigger_events_unrelated_to_frames_get_no_confidence() -> None:
+    ft = np.arange(0, 60, 1 / FPS)
+    rng = np.random.default_rng(4)
+    tt = B_TRUE + np.sort(rng.uniform(0, 60, 40))  # e.g. photo triggers on a timer
+    tt[0] = B_TRUE
+    fl = Flight.build(triggers=pd.DataFrame({"t_s": tt, "seq": 0.0, "lat_deg": np.nan, "lon_deg": np.nan,
+                                             "alt_m": np.nan, "utc_s": np.nan}))  # fmt: skip
+    al = align_trigger(ft, fl)
+    assert al.confidence < 0.2
+    assert any("not captures of this camera" in n for n in al.notes)
