@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 
 from tarspot.flight import Flight
-from tarspot.sync import align, align_flow
+from tarspot.sync import Alignment, align_flow
 from tarspot.video import open_video
 
 FPS = 30000 / 1001
@@ -82,7 +82,9 @@ def rates_flight() -> Flight:
     t = np.arange(0.0, 120.0, 1 / 200.0)
     wb = camera_rates(t) @ R_CB.T
     rates = pd.DataFrame({"t_s": t, "p_rad_s": wb[:, 0], "q_rad_s": wb[:, 1], "r_rad_s": wb[:, 2]})
-    return Flight.build(rates=rates)
+    tp = t[::20]
+    pos = pd.DataFrame({"t_s": tp, "north_m": 0.0, "east_m": 0.0, "down_m": -10.0})
+    return Flight.build(rates=rates, position=pos)
 
 
 def test_flow_recovers_offset_within_a_frame(plain_video: Path) -> None:
@@ -96,10 +98,29 @@ def test_flow_recovers_offset_within_a_frame(plain_video: Path) -> None:
     assert al.method == "flow" and al.confidence > 0.5
 
 
-def test_auto_without_telemetry_uses_flow_and_says_so(plain_video: Path) -> None:
+def test_auto_without_telemetry_uses_flow_and_says_so(
+    plain_video: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Through the CLI: a video without GPMF falls back to flow with a warning."""
+    import json
+
+    from tarspot.cli.main import main
+    from tarspot.logs import write_flight
+    from tarspot.video.info import describe_video
+
+    info = describe_video(plain_video)
+    assert info["telemetry"] is None and any("no GPMF" in w for w in info["warnings"])
+    log = write_flight(rates_flight(), tmp_path / "rates.csv")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        main(["sync", str(plain_video), str(log), "--no-frames", "--json"])
+    cap = capsys.readouterr()
+    assert e.value.code == 0, cap.err
+    out = json.loads(cap.out)
+    assert out["method"] == "flow"
+    assert any("no GPMF telemetry" in n for n in out["notes"])
+    assert "no GPMF telemetry" in cap.err  # the warning on stderr
     v = open_video(plain_video)
-    al = align(v, rates_flight())
-    assert al.method == "flow"
-    assert any("no GPMF telemetry" in n for n in al.notes)
     tv = v.frame_times()
+    al = Alignment(a=out["a"], b=out["offset_s"])
     assert np.max(np.abs(al.to_log(tv) - (A_TRUE * tv + B_TRUE))) < 1 / FPS
