@@ -44,7 +44,8 @@ log = logging.getLogger(__name__)
 CLASS_NONE = 0
 CLASS_GREEN = 1
 CLASS_DRY = 2
-CLASS_SPECK = 3
+CLASS_SPECK = 3  # tar spot stroma on green tissue
+CLASS_DRY_SPECK = 4  # stroma on dry tissue (part of the dry-leaf area, but black)
 
 #: Built-in field files under ``tarspot/sim/fields/``.
 BUILTIN_FIELDS = ("default", "small", "large")
@@ -397,9 +398,7 @@ def _uniform(*keys: Any) -> NDArray[np.float64]:
     return (_hash(*keys) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
 
 
-def _interp_matrix(
-    coords: NDArray[Any], lattice0: int, n_lattice: int
-) -> NDArray[np.float32]:
+def _interp_matrix(coords: NDArray[Any], lattice0: int, n_lattice: int) -> NDArray[np.float32]:
     """Smoothstep interpolation weights from lattice nodes to sample coordinates (dense)."""
     i = np.floor(coords).astype(np.int64)
     f = coords - i
@@ -505,7 +504,7 @@ class Raster:
     soil_rgb : ndarray (H, W, 3) uint8
         Soil, residue and weeds at the ground.
     canopy_class : ndarray (H, W) uint8 or None
-        ``CLASS_NONE/GREEN/DRY/SPECK`` of the top leaf (with ``labels=True``).
+        ``CLASS_NONE/GREEN/DRY/SPECK/DRY_SPECK`` of the top leaf (with ``labels=True``).
     plant_id : ndarray (H, W) int32 or None
         Index into :attr:`Field.diseased` of the diseased plant owning the texel, else -1.
     soil_class : ndarray (H, W) uint8 or None
@@ -535,6 +534,7 @@ _SALT_TEXEL = 51
 _SALT_DISEASE = 61
 _SALT_CLOUD = 71
 _CELL_M = 4.0  # weeds / residue are generated per 4 m x 4 m cell
+_NOISE_N = 1024
 
 
 class Field:
@@ -556,6 +556,7 @@ class Field:
         self.config = FieldConfig.load(config)
         self.cache_tiles = int(cache_tiles)
         self._tiles: OrderedDict[tuple[int, int, float], Raster] = OrderedDict()
+        self._noise_tables: dict[int, NDArray[np.float32]] = {}
         lay = self.config.layout
         az = math.radians(lay.row_azimuth_deg)
         self._along = np.array([math.cos(az), math.sin(az)])  # (north, east) unit along rows
@@ -842,8 +843,9 @@ class Field:
         dry_rgb = _lab_to_srgb(d_lab) * (0.75 + 0.25 * shade[..., None])
         # polygons for every leaf at once: (plants, levels, points, xy) in fixed-point texels
         scale = 16.0 / texel  # cv2 fixed-point shift 4
-        base_y = (p["north"] - n0)[:, None, None]
-        base_x = (p["east"] - e0)[:, None, None]
+        # cv2 vertex coordinates are texel centres: texel 0's centre is half a texel from n0
+        base_y = (p["north"] - n0 - 0.5 * texel)[:, None, None]
+        base_x = (p["east"] - e0 - 0.5 * texel)[:, None, None]
         dn, de = np.cos(azim)[..., None], np.sin(azim)[..., None]
         pn, pe = -de, dn
         L, W, cv = length[..., None], width[..., None], curv[..., None]
@@ -899,9 +901,20 @@ class Field:
     def _texel_noise(
         self, n0: float, e0: float, ny: int, nx: int, texel: float, salt: int
     ) -> NDArray[np.float64]:
-        iy = int(math.floor(n0 / texel + 0.5)) + np.arange(ny, dtype=np.int64)[:, None]
-        ix = int(math.floor(e0 / texel + 0.5)) + np.arange(nx, dtype=np.int64)[None, :]
-        return _uniform(self.seed, salt, iy, ix, int(round(texel * 1e6)))
+        """Per-texel uniform noise, a function of the global texel index (seamless).
+
+        A periodic 1024 x 1024 table per salt (period ~10 m at 1 cm texels: invisible) instead of
+        hashing every texel, which dominated tile generation.
+        """
+        table = self._noise_tables.get(salt)
+        if table is None:
+            rng = np.random.default_rng([self.seed, salt])
+            table = rng.random((_NOISE_N, _NOISE_N), dtype=np.float32)
+            self._noise_tables[salt] = table
+        iy = (int(math.floor(n0 / texel + 0.5)) + np.arange(ny)) % _NOISE_N
+        ix = (int(math.floor(e0 / texel + 0.5)) + np.arange(nx)) % _NOISE_N
+        out: NDArray[np.float64] = table[np.ix_(iy, ix)]
+        return out
 
     def _colour_canopy(
         self,
@@ -925,7 +938,7 @@ class Field:
         speck_u = self._texel_noise(n0, e0, ny, nx, texel, _SALT_TEXEL + 1)[leaf]
         speck = speck_u < table["speck"][k]
         rgb[speck] = np.array([38.0, 32.0, 24.0]) * (0.8 + 0.4 * noise[speck, None])
-        c[speck] = CLASS_SPECK
+        c[speck] = np.where(c[speck] == CLASS_DRY, CLASS_DRY_SPECK, CLASS_SPECK)
         rgba[leaf, :3] = np.clip(rgb, 0, 255).astype(np.uint8)
         rgba[leaf, 3] = 255
         cls[leaf] = c
@@ -946,10 +959,10 @@ class Field:
         mid = value_noise(n0, e0, ny, nx, texel, 0.6, seed, _SALT_SOIL + 1)
         fine = value_noise(n0, e0, ny, nx, texel, 0.05, seed, _SALT_SOIL + 2)
         rough = soil_cfg.roughness
-        light = 1 + 0.10 * big + 0.08 * rough * mid + 0.12 * rough * fine
+        light = 1 + 0.10 * big + np.float32(0.08 * rough) * mid + np.float32(0.12 * rough) * fine
         # drier crust patches are lighter and yellower
-        yellow = (big + 0.5 * mid)[..., None] * np.array([0.05, 0.02, -0.05])
-        soil = base[None, None, :] * (light[..., None] + yellow)
+        yellow = (big + 0.5 * mid)[..., None] * np.array([0.05, 0.02, -0.05], np.float32)
+        soil = base.astype(np.float32)[None, None, :] * (light[..., None] + yellow)
         cls = np.zeros((ny, nx), np.uint8)
         self._draw_residue_and_weeds(soil, cls, n0, e0, texel)
         # ambient shade under the canopy: soil between closed rows sits in shadow
@@ -1165,7 +1178,11 @@ def _strip_polygon(
         b = np.array([-0.5, -0.5, 0.5, 0.5]) * width
     yn = cn + a * dn - b * de
     xe = ce + a * de + b * dn
-    return np.stack([(xe - e0) * scale, (yn - n0) * scale], -1).round().astype(np.int32)
+    # cv2 vertex coordinates are texel centres: texel 0's centre is half a texel from n0
+    half = 8.0  # 0.5 texel in 1/16 units
+    return (
+        np.stack([(xe - e0) * scale - half, (yn - n0) * scale - half], -1).round().astype(np.int32)
+    )
 
 
 def _gauss(u1: NDArray[np.float64], u2: NDArray[np.float64]) -> NDArray[np.float64]:
