@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tarspot.color import LutSegmenter, ReferenceSegmenter, ThresholdSet, paper_sets, resolve_sets
@@ -219,6 +219,25 @@ def test_lut_lab_hsv_random_cube_samples(seg: LutSegmenter) -> None:
     _, hsv_set, _, lab_set = seg.sets
     assert np.array_equal((bits & 2) != 0, hsv_set.mask(img))
     assert np.array_equal((bits & 8) != 0, lab_set.mask(img))
+
+
+def test_segmenters_satisfy_the_protocol(seg: LutSegmenter) -> None:
+    from tarspot.color import Segmenter
+
+    ref = ReferenceSegmenter(paper_sets())
+    img = real_looking(64, 80)
+    for s in (seg, ref):
+        assert isinstance(s, Segmenter)
+        before = img.copy()
+        m = s.masks(img)
+        assert tuple(m) == s.names == ("rgb", "hsv", "ycbcr", "lab")
+        assert np.array_equal(img, before)  # input untouched
+    bits = seg.bits(img)
+    assert bits.dtype == np.uint8 and bits.shape == img.shape[:2]
+    for i, n in enumerate(seg.names):
+        assert np.array_equal((bits >> i) & 1 == 1, ref.masks(img)[n])
+    with pytest.raises(ValueError, match="uint8 RGB"):
+        seg.masks(img.astype(np.float32))
 
 
 def test_numpy_lookup_matches_numba(seg: LutSegmenter) -> None:
@@ -617,3 +636,38 @@ def test_resolve_sets_from_files_and_dirs(tmp_path: Path) -> None:
         (tmp_path / "two.m").write_text(HAND_EDITED_TWO)
         load_thresholds(tmp_path / "two.m")
     assert load_thresholds(tmp_path / "two.m", function="dryRGB").space == "rgb"
+
+
+@st.composite
+def threshold_sets(draw: st.DrawFn) -> ThresholdSet:
+    space = draw(st.sampled_from(sorted(_SPACE_RANGES)))
+    lo, hi = [], []
+    for a, b in _SPACE_RANGES[space]:
+        x = draw(st.floats(a, b, allow_nan=False))
+        y = draw(st.floats(a, b, allow_nan=False))
+        if space in ("rgb", "ycbcr") and draw(st.booleans()):
+            x, y = float(round(x)), float(round(y))
+        lo.append(min(x, y)), hi.append(max(x, y))
+    wrap = space == "hsv" and draw(st.booleans())
+    if wrap:
+        lo[0], hi[0] = hi[0], lo[0]
+    return ThresholdSet("s", space, tuple(lo), tuple(hi), hue_wrap=wrap, invert=draw(st.booleans()))
+
+
+@settings(max_examples=200, deadline=None)
+@given(s=threshold_sets())
+@example(s=ThresholdSet("s", "rgb", (0.2, 0.0, 0.5), (0.8, 1.0, 0.9)))
+@example(
+    s=ThresholdSet("s", "hsv", (0.964, 0.3, 0.25), (0.042, 1.0, 1.0), hue_wrap=True, invert=True)
+)
+def test_createmask_and_toml_round_trip_any_set(s: ThresholdSet) -> None:
+    (back,) = parse_createmask(to_createmask(s))
+    assert (back.space, back.lo, back.hi, back.hue_wrap, back.invert) == (
+        s.space,
+        s.lo,
+        s.hi,
+        s.hue_wrap,
+        s.invert,
+    )
+    again = parse_toml(dumps_toml(s))
+    assert again.key() == s.key()

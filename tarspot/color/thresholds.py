@@ -445,13 +445,11 @@ def _parse_one(
             "the hue wrap-around form ('|'); MATLAB would select nothing"
         )
     invert = bool(re.search(r"\bBW\s*=\s*~\s*(?:BW|sliderBW)\b", code))
-    # Exports made from a double image carry RGB/YCbCr thresholds on a 0..1 scale.
+    # Exports made from a double image carry RGB/YCbCr thresholds on a 0..1 scale; the
+    # generator marks them with its float-input preamble (isnan/mat2gray lines).
     float_input = bool(re.search(r"\bmat2gray\s*\(|\bisnan\s*\(", code))
-    if (
-        space in INTEGER_SPACES
-        and max(lo_f + hi_f) <= 1.0
-        and (float_input or any(not float(v).is_integer() for v in lo_f + hi_f))
-    ):
+    small = max(lo_f + hi_f) <= 1.0
+    if space in INTEGER_SPACES and small and float_input:
         log.warning(
             "%s: thresholds of function %s are on a 0..1 scale (exported from a double image); "
             "scaling them to 0..255 for uint8 images",
@@ -466,6 +464,14 @@ def _parse_one(
                 "by up to half a level at the bounds",
                 where,
             )
+    elif space in INTEGER_SPACES and small and any(not v.is_integer() for v in lo_f + hi_f):
+        log.warning(
+            "%s: function %s has %s thresholds all <= 1 but no double-image preamble; using them "
+            "as 0..255 values (multiply by 255 if the export came from a double image)",
+            where,
+            func,
+            space,
+        )
     return space, lo_f, hi_f, wrap, invert
 
 
