@@ -573,6 +573,10 @@ def test_createmask_wrap_invert_old_and_hand_edited() -> None:
     assert red.name == "createMaskRed" and red.hue_wrap and red.lo == (0.95, 0.4, 0.2)
     assert rgb.name == "dryRGB" and rgb.space == "rgb"
     assert rgb.key() == paper_sets()[0].key()  # "> 125" == ">= 126", "< 81" == "<= 80" on integers
+    direct = "function BW = dryDirect(im)\nBW = im(:,:,1) >= 126 & im(:,:,1) <= 255 & im(:,:,2) >= 104 & ...\n"
+    direct += "    im(:,:,2) <= 255 & im(:,:,3) >= 0 & im(:,:,3) <= 80;\nend\n"
+    (dd,) = parse_createmask(direct)
+    assert dd.name == "dryDirect" and dd.key() == paper_sets()[0].key()
     (d,) = parse_createmask(DOUBLE_RGB)
     assert d.space == "rgb"
     np.testing.assert_allclose(d.lo, (0.494 * 255, 0.408 * 255, 0))

@@ -361,6 +361,10 @@ def _detect_space(code: str, where: str) -> str:
         return "lab"
     if re.search(r"\bI\s*=\s*\w+\s*;", code):
         return "rgb"
+    # No conversion at all: the comparisons are on the function's RGB input itself.
+    sig = re.search(r"\bfunction\b[^\n]*?\w+\s*\(\s*(\w+)", code)
+    if sig and re.search(rf"\b{re.escape(sig.group(1))}\s*\(\s*:\s*,\s*:\s*,\s*[123]\s*\)", code):
+        return "rgb"
     raise FormatError(
         f"{where}: cannot tell the colour space (no 'I = rgb2hsv(...)', rgb2ycbcr, rgb2lab, "
         "applycform or 'I = RGB;' line)"
@@ -484,7 +488,7 @@ def parse_createmask(text: str, *, source: str = "<createMask.m>") -> tuple[Thre
     trailing comments, strict ``>``/``<`` comparisons, several functions per file). Point-cloud
     polygon exports are rejected with a clear message.
     """
-    if "channel" not in text and "rgb2" not in text and "I(:,:," not in text.replace(" ", ""):
+    if "channel" not in text and "(:,:," not in re.sub(r"\s", "", text):
         raise FormatError(f"{source}: does not look like a Color Thresholder createMask.m export")
     stem = Path(source).stem if not source.startswith("<") else "createMask"
     out: list[ThresholdSet] = []
