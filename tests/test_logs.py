@@ -312,15 +312,23 @@ def test_mcap_read_by_mcap_library(written: dict[str, Path], flights: dict[str, 
         names = {schemas[c.schema_id].name for c in topics.values()}
         assert {"foxglove.LocationFix", "foxglove.PoseInFrame", "foxglove.FrameTransform"} <= names
         counts = summary.statistics.channel_message_counts
-        assert counts[topics["/pose"].id] == len(src.position)
+        # the foxglove visualisation topics are decimated to 10 Hz (source is 25 Hz, 20 s)
+        assert counts[topics["/pose"].id] == 201
+        assert counts[topics["/gps"].id] == int(np.isfinite(src.gps["lat_deg"]).sum())
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         assert json.loads(meta["tarspot"]["origin"])["projection"] == "px4"
         fixes = []
-        for schema, channel, message in reader.iter_messages(topics=["/gps", "/pose"]):
+        blocks = []
+        for schema, channel, message in reader.iter_messages(
+            topics=["/gps", "/pose", "/tarspot/position"]
+        ):
             obj = json.loads(message.data)
             jsonschema.validate(obj, json.loads(schema.data))
             if channel.topic == "/gps":
                 fixes.append(obj)
+            elif channel.topic == "/tarspot/position":
+                blocks.append(obj)
+                assert message.log_time == round(obj["t_s"][0] * 1e9)
             else:
                 q = obj["pose"]["orientation"]
                 assert np.hypot(
@@ -328,6 +336,11 @@ def test_mcap_read_by_mcap_library(written: dict[str, Path], flights: dict[str, 
                 ) == pytest.approx(1.0)
     good = src.gps[np.isfinite(src.gps["lat_deg"])]
     np.testing.assert_allclose([f["latitude"] for f in fixes], good["lat_deg"], atol=1e-12)
+    assert len(blocks) == 21  # one block per second of log
+    np.testing.assert_array_equal(np.concatenate([b["t_s"] for b in blocks]), src.position["t_s"])
+    np.testing.assert_array_equal(
+        np.concatenate([b["north_m"] for b in blocks]), src.position["north_m"]
+    )
 
 
 def test_mcap_foxglove_only_reads_pose_and_fixes(

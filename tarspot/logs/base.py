@@ -290,15 +290,27 @@ def to_int(values: np.ndarray, dtype: Any, *, scale: float = 1.0) -> np.ndarray:
     return np.clip(v, info.min, info.max).astype(dtype)
 
 
-def gather_rows(buf: np.ndarray, offsets: np.ndarray, start: int, width: int) -> np.ndarray:
-    """(N, width) uint8 rows ``buf[offsets + start : offsets + start + width]``, gathered in chunks."""
+def gather_struct(buf: np.ndarray, offsets: np.ndarray, start: int, dtype: np.dtype) -> np.ndarray:
+    """Records of ``dtype`` read at ``buf[offsets + start]`` (one numpy gather, no Python loop).
+
+    The buffer is viewed as an array of ``dtype`` items starting at *every* byte (stride 1), so
+    fancy indexing with the message offsets copies each record in one go.
+    """
     offsets = np.asarray(offsets, dtype=np.int64)
-    out = np.empty((len(offsets), width), dtype=np.uint8)
-    ar = np.arange(width, dtype=np.int64) + start
-    chunk = max(1, (1 << 22) // max(width, 1))
-    for s in range(0, len(offsets), chunk):
-        out[s : s + chunk] = buf[offsets[s : s + chunk, None] + ar]
-    return out
+    dtype = np.dtype(dtype)
+    n = len(buf) - start - dtype.itemsize + 1
+    if len(offsets) == 0 or n <= 0:
+        return np.zeros(0, dtype=dtype)
+    if offsets.min() < 0 or offsets.max() >= n:
+        raise IndexError("record beyond the end of the buffer")
+    view = np.ndarray(shape=(n,), dtype=dtype, buffer=buf, offset=start, strides=(1,))
+    return view[offsets]
+
+
+def gather_rows(buf: np.ndarray, offsets: np.ndarray, start: int, width: int) -> np.ndarray:
+    """(N, width) uint8 rows ``buf[offsets + start : offsets + start + width]``."""
+    recs = gather_struct(buf, offsets, start, np.dtype((np.void, width)))
+    return recs.view(np.uint8).reshape(len(recs), width)
 
 
 def finish_flight(

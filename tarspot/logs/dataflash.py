@@ -25,7 +25,7 @@ from tarspot.logs.base import (
     col,
     finish_flight,
     frame,
-    gather_rows,
+    gather_struct,
     gps_to_utc,
     interleave,
     interp_to,
@@ -292,8 +292,7 @@ class _BinTables(_Tables):
         if dt.itemsize != f.len - 3:
             self.warnings.append(f"{name}: FMT length {f.len} disagrees with format {fmt!r}")
             return None
-        rows = gather_rows(self.buf, self.offs[name], 3, dt.itemsize)
-        arr = rows.view(dt).reshape(-1)
+        arr = gather_struct(self.buf, self.offs[name], 3, dt)
         out: dict[str, np.ndarray] = {}
         for cname, ch in zip(dt.names or (), fmt):
             v = arr[cname]

@@ -9,7 +9,6 @@ the streaming reader, so a file cut mid-chunk still yields every complete record
 from __future__ import annotations
 
 import heapq
-import io
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -175,17 +174,38 @@ def _stamps(t_s: np.ndarray) -> tuple[list[int], list[str]]:
 def _stream_schema(name: str, columns: list[str]) -> dict[str, Any]:
     return {
         "title": f"tarspot.{name}",
-        "description": f"tarspot Flight stream '{name}' (see tarspot.flight.SCHEMAS); null = NaN",
+        "description": (
+            f"A block of consecutive samples of the tarspot Flight stream '{name}' (columns as in "
+            "tarspot.flight.SCHEMAS, one array per column, null = NaN)"
+        ),
         "type": "object",
-        "properties": {c: {"type": ["number", "null"]} for c in columns},
+        "properties": {
+            c: {"type": "array", "items": {"type": ["number", "null"]}} for c in columns
+        },
         "required": ["t_s"],
     }
+
+
+#: the tarspot channels hold blocks of at most this long / this many samples
+BLOCK_S = 1.0
+BLOCK_ROWS = 1000
+#: with the tarspot channels present the foxglove visualisation topics are decimated to this
+VIZ_RATE_HZ = 10.0
+
+
+def _decimate(t: np.ndarray, rate_hz: float | None) -> np.ndarray:
+    """Indices of the first sample in each 1/rate_hz interval (all indices when rate_hz is None)."""
+    if rate_hz is None or len(t) == 0:
+        return np.arange(len(t))
+    k = np.floor(np.asarray(t) * rate_hz)
+    return np.flatnonzero(np.concatenate([[True], k[1:] > k[:-1]]))
 
 
 Msg = tuple[str, str, dict[str, Any], int, bytes]
 
 
-def _fix_msgs(topic: str, df: pd.DataFrame) -> Iterator[Msg]:
+def _fix_msgs(topic: str, df: pd.DataFrame, rate_hz: float | None = None) -> Iterator[Msg]:
+    df = df.iloc[_decimate(df["t_s"].to_numpy(), rate_hz)]
     t = df["t_s"].to_numpy()
     ns, stamp = _stamps(t)
     hd = df["hdop"].to_numpy() if "hdop" in df else np.full(len(df), np.nan)
@@ -206,8 +226,9 @@ def _fix_msgs(topic: str, df: pd.DataFrame) -> Iterator[Msg]:
         yield topic, sname, schema, ns[i], s.encode()
 
 
-def _pose_msgs(flight: Flight, kind: str) -> Iterator[Msg]:
+def _pose_msgs(flight: Flight, kind: str, rate_hz: float | None = None) -> Iterator[Msg]:
     pos = flight.position
+    pos = pos.iloc[_decimate(pos["t_s"].to_numpy(), rate_hz)]
     t = pos["t_s"].to_numpy()
     if flight.has("attitude"):
         att = flight.at("attitude", t, columns=["roll_rad", "pitch_rad", "yaw_rad"])
@@ -250,31 +271,44 @@ def _stream_msgs(name: str, df: pd.DataFrame) -> Iterator[Msg]:
         return
     schema = _stream_schema(name, cols)
     sname = f"tarspot.{name}"
-    ns, _ = _stamps(df["t_s"].to_numpy())
+    t = df["t_s"].to_numpy(np.float64)
+    ns, _ = _stamps(t)
     strs = [_nums(df[c].to_numpy()) for c in cols]
     keys = [json.dumps(c) for c in cols]
     topic = f"/tarspot/{name}"
-    for i in range(len(df)):
-        body = ",".join(f"{k}:{s[i]}" for k, s in zip(keys, strs))
-        yield topic, sname, schema, ns[i], ("{" + body + "}").encode()
+    # block boundaries: every BLOCK_S of log time, at most BLOCK_ROWS samples
+    k = np.floor((t - t[0]) / BLOCK_S) if len(t) else np.zeros(0)
+    starts = (
+        np.flatnonzero(np.concatenate([[True], k[1:] > k[:-1]])) if len(t) else np.zeros(0, int)
+    )
+    bounds: list[int] = []
+    for a, b in zip(starts.tolist(), [*starts[1:].tolist(), len(t)]):
+        bounds.extend(range(a, b, BLOCK_ROWS))
+    bounds.append(len(t))
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        body = ",".join(f"{key}:[{','.join(sv[a:b])}]" for key, sv in zip(keys, strs))
+        yield topic, sname, schema, ns[a], ("{" + body + "}").encode()
 
 
 def encode_messages(flight: Flight, *, tarspot_channels: bool = True) -> Iterator[Msg]:
     """Yield (topic, schema name, schema, log_time_ns, json bytes) for every message.
 
     Messages of all topics are merged in ``log_time`` order (as a recorder writes them), so a
-    file cut at any point holds a time prefix of every topic.
+    file cut at any point holds a time prefix of every topic. ``/gps`` carries every fix; with
+    the exact ``/tarspot/*`` block channels present, ``/pose``, ``/tf`` and ``/global_position``
+    (for Foxglove's panels) are decimated to :data:`VIZ_RATE_HZ`, else they are full rate.
     """
     gens: list[Iterator[Msg]] = []
+    viz = VIZ_RATE_HZ if tarspot_channels else None
     if flight.has("gps"):
         g = flight.gps
         g = g[np.isfinite(g["lat_deg"].to_numpy()) & np.isfinite(g["lon_deg"].to_numpy())]
         gens.append(_fix_msgs("/gps", g))
     if flight.has("global_position"):
-        gens.append(_fix_msgs("/global_position", flight.global_position))
+        gens.append(_fix_msgs("/global_position", flight.global_position, viz))
     if flight.has("position"):
-        gens.append(_pose_msgs(flight, "pose"))
-        gens.append(_pose_msgs(flight, "tf"))
+        gens.append(_pose_msgs(flight, "pose", viz))
+        gens.append(_pose_msgs(flight, "tf", viz))
     if tarspot_channels:
         for name in STREAMS:
             df = flight.stream(name)
@@ -516,6 +550,17 @@ def read_mcap(path: Path, *, progress: ProgressFn | None = None) -> Flight:
     return flight
 
 
+_PROVIDES: dict[str, set[str]] = {
+    "foxglove.LocationFix": {"gps", "global_position"},
+    "foxglove.PoseInFrame": {"position", "attitude"},
+    "foxglove.FrameTransform": {"position", "attitude"},
+    "geometry_msgs/PoseStamped": {"position", "attitude"},
+    "px4_msgs/VehicleOdometry": {"position", "velocity", "attitude", "rates"},
+    "px4_msgs/VehicleLocalPosition": set(STREAMS),  # also the origin
+    "sensor_msgs/NavSatFix": {"gps"},
+}
+
+
 def _norm_schema(name: str) -> str:
     # "px4_msgs/msg/VehicleOdometry" and "px4_msgs/VehicleOdometry" are the same type
     parts = name.split("/")
@@ -538,25 +583,53 @@ def _assemble(
     autopilot = "unknown"
     info = metadata.get("tarspot", {})
 
-    # exact tarspot channels first
+    # exact tarspot channels first: blocks of columns (or one object per sample)
     for topic, items in rows.items():
         sname = kinds.get(topic, "")
-        if sname.startswith("tarspot.") and sname[8:] in SCHEMAS:
-            name = sname[8:]
-            blob = b"\n".join(
-                o if isinstance(o, bytes) else json.dumps(o).encode() for _, o in items
-            )
+        if not (sname.startswith("tarspot.") and sname[8:] in SCHEMAS):
+            continue
+        cols: dict[str, list[Any]] = {}
+        nrows = 0
+        bad = 0
+        for _, o in items:
             try:
-                df = pd.read_json(io.BytesIO(blob), lines=True, dtype=False)
-                df = df.apply(pd.to_numeric, errors="coerce").astype(np.float64)
+                obj = json.loads(o) if isinstance(o, (bytes, str)) else o
             except ValueError:
-                warnings.append(f"{topic}: undecodable JSON messages skipped")
+                bad += 1
                 continue
-            if "t_s" in df:
-                streams[name] = df
+            if not isinstance(obj, dict) or "t_s" not in obj:
+                bad += 1
+                continue
+            block = isinstance(obj["t_s"], list)
+            m = len(obj["t_s"]) if block else 1
+            for c, v in obj.items():
+                lst = cols.setdefault(c, [None] * nrows)
+                if block:
+                    lst.extend(v if isinstance(v, list) and len(v) == m else [None] * m)
+                else:
+                    lst.append(v)
+            nrows += m
+            for lst in cols.values():
+                if len(lst) < nrows:
+                    lst.extend([None] * (nrows - len(lst)))
+        if bad:
+            warnings.append(f"{topic}: {bad} undecodable messages skipped")
+        if nrows:
+            streams[sname[8:]] = pd.DataFrame(
+                {
+                    c: pd.to_numeric(pd.Series(v, dtype=object), errors="coerce").astype(np.float64)
+                    for c, v in cols.items()
+                }
+            )
     have = set(streams)
+    needed = set(STREAMS) - have
     for topic in list(rows):
-        if kinds.get(topic, "").startswith("tarspot."):
+        sname = _norm_schema(kinds.get(topic, ""))
+        if sname.startswith("tarspot."):
+            continue
+        provides = _PROVIDES.get(sname, set(STREAMS))
+        if not (provides & needed):
+            del rows[topic]
             continue
         items = rows[topic]
         if items and isinstance(items[0][1], bytes):

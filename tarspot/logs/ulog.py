@@ -20,6 +20,7 @@ from tarspot.logs.base import (
     finish_flight,
     frame,
     gather_rows,
+    gather_struct,
     interleave,
     interp_to,
     log,
@@ -263,8 +264,7 @@ class _FastULog:
             if not ok.all():
                 self.file_corruption = True
                 o = o[ok]
-            rows = gather_rows(buf, o, 5, dt.itemsize)
-            arr = rows.view(dt).reshape(-1)
+            arr = gather_struct(buf, o, 5, dt)
             self.data_list.append(_Data(name, multi_id, {f: arr[f] for f in dt.names or ()}))
 
 
