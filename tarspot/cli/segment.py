@@ -10,6 +10,7 @@ from tarspot.cli.common import overwrite_option
 
 EPILOG = """\b
 Examples:
+  tarspot segment sample_data/flight.mp4 --every 5 --out seg/
   tarspot segment field.jpg --out seg/
   tarspot segment GH010042.MP4 --every 2 --space lab --out seg/
   tarspot segment clip.mp4 --frames 0,300,600-900:150 --thresholds my_lab.toml --out seg/
@@ -91,7 +92,7 @@ MATLAB's Color Thresholder with the same thresholds.
     "--canopy-px",
     type=click.IntRange(min=1),
     default=None,
-    help="Keep only dry pixels within this many pixels of green vegetation (ExG).",
+    help="Keep only dry pixels within this many pixels of green vegetation (--veg-index).",
 )
 @click.option(
     "--veg-index",
