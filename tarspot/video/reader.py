@@ -120,6 +120,19 @@ def _handler(stream: Any) -> str:
     return re.sub(r"^[\x00-\x1f]+", "", name).strip()
 
 
+def _discard_others(container: Any, keep: Any) -> None:
+    """Make the demuxer skip the data of every stream but ``keep`` (PyAV does not by default:
+    demuxing the ~1 kB/s GPMF track of a 4 GB chapter would otherwise read all 4 GB)."""
+    import av.stream
+
+    for st in container.streams:
+        if st.index != keep.index:
+            try:
+                st.discard = av.stream.Discard.all
+            except (AttributeError, TypeError, ValueError):  # older PyAV: no per-stream discard
+                return
+
+
 def _is_gpmd(stream: Any) -> bool:
     if stream.type not in ("data", "unknown", "subtitle"):
         return False
@@ -267,6 +280,7 @@ class Video:
                 if not data:
                     continue
                 s = data[0]
+                _discard_others(c, s)  # else FFmpeg reads (and drops) every video packet too
                 tb = s.time_base or Fraction(1, 1000)
                 try:
                     for pkt in c.demux(s):
@@ -306,6 +320,7 @@ class Video:
             key: list[bool] = []
             with av.open(str(ch.path)) as c:
                 s = c.streams.video[0]
+                _discard_others(c, s)
                 tb = s.time_base
                 try:
                     for pkt in c.demux(s):
