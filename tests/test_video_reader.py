@@ -220,3 +220,27 @@ def test_corrupt_media_decodes_what_it_can(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="no frame could be decoded"):
         list(v2.frames())
     assert v2.decode_errors > 0
+
+
+def test_truncated_file_decodes_the_prefix_and_says_so(tmp_path: Path) -> None:
+    c = av.open(str(tmp_path / "fs.mp4"), "w", options={"movflags": "faststart"})  # moov first
+    s = c.add_stream("libx264", rate=30)
+    s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+    s.options = {"sc_threshold": "0"}
+    for i in range(90):
+        for p in s.encode(av.VideoFrame.from_ndarray(_image(i), format="rgb24")):
+            c.mux(p)
+    for p in s.encode():
+        c.mux(p)
+    c.close()
+    data = (tmp_path / "fs.mp4").read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    v = open_video(cut)
+    assert v.missing_frames > 0 and "truncated" in v.warnings[0]
+    frames = list(v.frames())
+    assert 0 < len(frames) <= 90 - v.missing_frames
+    assert all(_level(f) == 5 * f.index for f in frames)
+    from tarspot.video.info import describe_video
+
+    assert any("truncated" in w for w in describe_video(cut)["warnings"])

@@ -106,6 +106,7 @@ def describe_video(path: str | Path) -> dict[str, Any]:
             )
         out["gps"] = gps
         warnings.extend(tel.warnings)
+    warnings.extend(v.warnings)
     if v.decode_errors:
         warnings.append(f"{v.decode_errors} decode errors")
     out["warnings"] = warnings

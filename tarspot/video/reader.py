@@ -161,7 +161,11 @@ class Video:
         The container's ``creation_time`` as written. GoPro writes *local* time labelled UTC;
         use GPSU (``telemetry.gpsu``) for absolute time.
     decode_errors : int
-        Packets that failed to decode so far (corrupt or truncated data).
+        Packets that failed to decode so far (corrupt data).
+    missing_frames : int
+        Frames the container index lists beyond the end of a truncated file.
+    warnings : list of str
+        What was noticed while opening (truncation ...).
     """
 
     def __init__(self, paths: Sequence[Path]) -> None:
@@ -171,6 +175,8 @@ class Video:
         first_index = 0
         self.creation_time: str | None = None
         self._gop_s: float | None = None
+        self.warnings: list[str] = []
+        self.missing_frames = 0
         for p in paths:
             try:
                 c = av.open(str(p))
@@ -197,6 +203,17 @@ class Video:
                     dur = c.duration / 1e6
                 else:
                     dur = start + (n_frames / fps if fps else 0.0)
+                size = p.stat().st_size
+                lost = [e for e in kept if e.pos >= 0 and e.pos + e.size > size]
+                if lost:
+                    t_cut = float(min(e.timestamp for e in lost) * tb)
+                    self.missing_frames += len(lost)
+                    msg = (
+                        f"{p.name} is truncated: {len(lost)} of {n_frames} frames missing "
+                        f"from {t_cut:.3f} s (decoding what is there)"
+                    )
+                    self.warnings.append(msg)
+                    log.warning(msg)
                 key_ts = [float(e.timestamp * tb) for e in kept if e.is_keyframe]
                 if self._gop_s is None and len(key_ts) >= 2:
                     self._gop_s = float(np.max(np.diff(key_ts)))
