@@ -20,7 +20,7 @@ angle. Clustering links two detections only when their distance is compatible wi
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -76,6 +76,8 @@ SUSPECT_COLUMNS: tuple[str, ...] = (
     "spread_m",
     "n_hits",
     "n_frames",
+    "n_looks",
+    "hit_frac",
     "score_max",
     "score_mean",
     "area_m2_max",
@@ -616,22 +618,54 @@ class ClusterOptions:
     """How detections are merged into suspects.
 
     Two detections are linked when their distance is within ``k_sigma`` standard deviations of the
-    difference of two independent positions with the detections' sigmas (per axis σ = DRMS/√2), but
-    never beyond ``max_link_m`` (prevents chaining a whole field with standard GPS) and always
-    within ``min_link_m`` (the blob's own extent). Suspects seen in at least ``min_frames`` frames
-    are ``confirmed``, others ``tentative``.
+    *relative* error between them, but never beyond ``max_link_m`` (prevents chaining a whole field)
+    and always within ``min_link_m``. The relative error keeps the non-GNSS part of both budgets
+    (attitude, height, sync...) but only the part of the GNSS error that decorrelated between the
+    two detection times: GNSS error is mostly a slowly varying bias (correlation time
+    ``gps_corr_s``), so two looks a second apart share it while looks on another pass do not
+    (notes/georef.md §3). ``gps_sigma_m`` is the per-axis GNSS σ used in the budget. Suspects seen
+    in at least ``min_frames`` frames, and in at least ``min_hit_frac`` of the analysed frames
+    that looked at them (when looks are known), are ``confirmed``; others ``tentative``. A real
+    dry leaf shows up in most looks; glare and colour noise depend on the view and do not.
     """
 
     k_sigma: float = 2.45
     max_link_m: float = 2.5
     min_link_m: float = 0.3
     min_frames: int = 2
+    min_hit_frac: float = 0.3
+    gps_sigma_m: float = 1.27
+    gps_corr_s: float = 60.0
+    max_extent_m: float = 5.0
+
+
+def link_radius_m(
+    sigma_a: np.ndarray,
+    sigma_b: np.ndarray,
+    dt_s: np.ndarray,
+    options: ClusterOptions,
+) -> np.ndarray:
+    """Largest distance at which two detections count as the same target (see ClusterOptions)."""
+    g2 = 2.0 * options.gps_sigma_m**2  # GNSS share of a DRMS² (both axes)
+    ng_a = np.maximum(np.asarray(sigma_a, float) ** 2 - g2, 0.0)
+    ng_b = np.maximum(np.asarray(sigma_b, float) ** 2 - g2, 0.0)
+    decor = 1.0 - np.exp(-np.abs(np.asarray(dt_s, float)) / max(options.gps_corr_s, 1e-9))
+    total = ng_a + ng_b + 2.0 * g2 * decor  # 2-D variance of the difference
+    lim = options.k_sigma * np.sqrt(total / 2.0)
+    return np.clip(lim, options.min_link_m, options.max_link_m)
 
 
 def cluster_labels(
-    north_m: np.ndarray, east_m: np.ndarray, sigma_m: np.ndarray, options: ClusterOptions
+    north_m: np.ndarray,
+    east_m: np.ndarray,
+    sigma_m: np.ndarray,
+    options: ClusterOptions,
+    t_s: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Cluster id per point: connected components of the uncertainty-aware radius graph."""
+    """Cluster id per point: connected components of the uncertainty-aware radius graph.
+
+    Without times every pair is treated as fully decorrelated (absolute sigmas).
+    """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
@@ -645,15 +679,87 @@ def cluster_labels(
         a, b = pairs[:, 0], pairs[:, 1]
         d = np.hypot(*(pts[a] - pts[b]).T)
         s = np.asarray(sigma_m, float)
-        lim = options.k_sigma * np.sqrt((s[a] ** 2 + s[b] ** 2) / 2.0)
-        lim = np.clip(lim, options.min_link_m, options.max_link_m)
-        sel = d <= lim
+        dt = np.full(len(a), np.inf) if t_s is None else np.asarray(t_s, float)[a] - np.asarray(t_s, float)[b]
+        dt = np.where(np.isfinite(dt), dt, np.inf)
+        sel = d <= link_radius_m(s[a], s[b], dt, options)
         a, b = a[sel], b[sel]
     else:
         a = b = np.zeros(0, dtype=np.int64)
     graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
     _, labels = connected_components(graph, directed=False)
-    return labels.astype(np.int64)
+    return _split_wide(pts, labels.astype(np.int64), options)
+
+
+def _split_wide(pts: np.ndarray, labels: np.ndarray, options: ClusterOptions) -> np.ndarray:
+    """Cut components wider than ``max_extent_m`` (chained dense detections) into grid bins.
+
+    Single linkage chains dense detections (e.g. a strongly diseased patch, or a colour set
+    firing on sunlit leaves) into one field-sized "suspect"; such a component is no plant, so it
+    is binned into ``max_link_m`` squares, each its own suspect.
+    """
+    df = pd.DataFrame({"lab": labels, "n": pts[:, 0], "e": pts[:, 1]})
+    g = df.groupby("lab")
+    ext = np.hypot(g["n"].max() - g["n"].min(), g["e"].max() - g["e"].min())
+    wide = ext[ext > options.max_extent_m].index
+    if len(wide) == 0:
+        return labels
+    m = df["lab"].isin(wide).to_numpy()
+    cell = max(options.max_link_m, 1e-3)
+    key = pd.DataFrame({
+        "lab": labels[m],
+        "i": np.floor(pts[m, 0] / cell).astype(np.int64),
+        "j": np.floor(pts[m, 1] / cell).astype(np.int64),
+    })
+    sub = key.groupby(["lab", "i", "j"], sort=False).ngroup().to_numpy()
+    out = labels.copy()
+    out[m] = labels.max() + 1 + sub
+    return out
+
+
+@dataclass(frozen=True)
+class Look:
+    """Where one analysed frame could have detected something: its ground footprint (K, 2)
+    north/east and the disc of radius ``max_range_m`` about its nadir point (off-nadir cut)."""
+
+    frame_index: int
+    footprint_ne: np.ndarray
+    nadir_ne: tuple[float, float]
+    max_range_m: float
+
+
+def points_in_polygon(pn: np.ndarray, pe: np.ndarray, ring: np.ndarray) -> np.ndarray:
+    """Even-odd test of points (north, east) against a (K, 2) north/east ring."""
+    pn, pe = np.asarray(pn, float), np.asarray(pe, float)
+    rn, re_ = ring[:, 0], ring[:, 1]
+    inside = np.zeros(pn.shape, bool)
+    j = len(ring) - 1
+    for i in range(len(ring)):
+        crosses = (re_[i] > pe) != (re_[j] > pe)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xn = (rn[j] - rn[i]) * (pe - re_[i]) / (re_[j] - re_[i]) + rn[i]
+        inside ^= crosses & (pn < xn)
+        j = i
+    return inside
+
+
+def count_looks(north_m: np.ndarray, east_m: np.ndarray, looks: Sequence[Look]) -> np.ndarray:
+    """Number of looks whose footprint (and off-nadir disc) contains each point."""
+    n = np.asarray(north_m, float)
+    e = np.asarray(east_m, float)
+    out = np.zeros(n.shape, np.int64)
+    for lk in looks:
+        if len(lk.footprint_ne) < 3:
+            continue
+        fp = lk.footprint_ne
+        box = (n >= fp[:, 0].min()) & (n <= fp[:, 0].max()) & (e >= fp[:, 1].min()) & (e <= fp[:, 1].max())
+        if not box.any():
+            continue
+        near = np.hypot(n - lk.nadir_ne[0], e - lk.nadir_ne[1]) <= lk.max_range_m
+        cand = box & near
+        idx = np.nonzero(cand)[0]
+        if idx.size:
+            out[idx] += points_in_polygon(n[idx], e[idx], fp)
+    return out
 
 
 def aggregate(
@@ -661,6 +767,7 @@ def aggregate(
     *,
     origin: Origin,
     options: ClusterOptions | None = None,
+    looks: Sequence[Look] | None = None,
 ) -> pd.DataFrame:
     """De-duplicate detections across frames into suspects (:data:`SUSPECT_COLUMNS`).
 
@@ -675,7 +782,8 @@ def aggregate(
         return pd.DataFrame({c: pd.Series(dtype=np.float64) for c in SUSPECT_COLUMNS})
     d = detections.reset_index(drop=True)
     sig = np.maximum(d["sigma_m"].to_numpy(float), 1e-3)
-    lab = cluster_labels(d["north_m"].to_numpy(float), d["east_m"].to_numpy(float), sig, options)
+    t = d["t_log_s"].to_numpy(float) if "t_log_s" in d else None
+    lab = cluster_labels(d["north_m"].to_numpy(float), d["east_m"].to_numpy(float), sig, options, t)
     w = 1.0 / sig**2
     sharp = d["sharpness"].to_numpy(float) if "sharpness" in d else np.ones(len(d))
     sharp = np.where(np.isfinite(sharp), sharp, 1.0)
@@ -713,14 +821,22 @@ def aggregate(
         }
     )
     out["sigma_m"] = np.sqrt(out.pop("sigma_typ") ** 2 + out["spread_m"] ** 2)
-    out["status"] = np.where(out["n_frames"] >= options.min_frames, "confirmed", "tentative")
+    if looks:
+        nl = count_looks(out["north_m"].to_numpy(float), out["east_m"].to_numpy(float), looks)
+        out["n_looks"] = np.maximum(nl, out["n_frames"].to_numpy())
+        out["hit_frac"] = out["n_frames"] / out["n_looks"]
+    else:
+        out["n_looks"] = out["n_frames"]
+        out["hit_frac"] = np.nan
+    consistent = ~(out["hit_frac"] < options.min_hit_frac)
+    out["status"] = np.where((out["n_frames"] >= options.min_frames) & consistent, "confirmed", "tentative")
     out = out.sort_values(["score_max", "n_hits"], ascending=[False, False], kind="stable")
     out = out.reset_index(drop=True)
     out["suspect_id"] = np.arange(1, len(out) + 1, dtype=np.int64)
     n = out["north_m"].to_numpy(float)
     lat, lon, _ = ned_to_geodetic(n, out["east_m"].to_numpy(float), np.zeros_like(n), origin)
     out["lat_deg"], out["lon_deg"] = lat, lon
-    for c in ("n_hits", "n_frames", "best_frame"):
+    for c in ("n_hits", "n_frames", "n_looks", "best_frame"):
         out[c] = out[c].astype(np.int64)
     return out[list(SUSPECT_COLUMNS)]
 

@@ -282,7 +282,7 @@ class FrameContext:
     min_area_px: int
     max_off_nadir_deg: float
     canopy_radius_m: float = 0.4
-    canopy_min_density: float = 0.15
+    canopy_min_density: float = 0.35
     project: Callable[..., Any] | None = None
 
 
@@ -301,20 +301,21 @@ def process_frame(
     import cv2
 
     from tarspot.color import frame_scores, postprocess, vegetation_mask
-    from tarspot.color.segment import canopy_mask
 
     # Vegetation (the costly part) on a 2x2-subsampled frame: scores are shares of the frame and
     # the canopy neighbourhood is a dilation of metres, so half resolution loses nothing.
     half = np.ascontiguousarray(image[::2, ::2])
     veg = vegetation_mask(half)
     h_full, w_full = bits.shape
+    # ExG also fires on yellowish dry leaves: "green" for the neighbourhood test excludes them
+    green = veg & (bits[::2, ::2] == 0)
     if ctx.canopy_radius_m > 0:
         gsd_half = 2.0 * max(pose.height_m, 0.1) / float(getattr(ctx.camera, "fx", 1000.0))
         r = int(np.clip(round(ctx.canopy_radius_m / gsd_half), 1, 60))
-        # plant neighbourhood = where green covers >= 15 % of the surrounding disc-sized box:
-        # scattered weeds on soil do not qualify, the gaps between maize leaves do
-        density = cv2.boxFilter(veg.view(np.uint8).astype(np.float32), -1, (2 * r + 1, 2 * r + 1))
-        near = (density >= ctx.canopy_min_density) & canopy_mask(veg, radius_px=max(1, r // 2))
+        # plant neighbourhood = where green covers >= 35 % of the surrounding box (2r+1)²:
+        # weeds on soil and the soil strip along a field edge do not qualify, gaps between leaves do
+        density = cv2.boxFilter(green.view(np.uint8).astype(np.float32), -1, (2 * r + 1, 2 * r + 1))
+        near = density >= ctx.canopy_min_density
         # Paper thresholds also match bare soil and residue: keep dry pixels in or beside plants.
         near_full = cv2.resize(near.view(np.uint8), (w_full, h_full), interpolation=cv2.INTER_NEAREST)
         bits = bits & (near_full * np.uint8(0xFF))
@@ -797,10 +798,22 @@ def _finish(
     cell_df = pd.concat(cells, ignore_index=True) if cells else pd.DataFrame(columns=list(D.CELL_COLUMNS))
     footprints = [(r["frames"], r["footprint"]) for r in records if r["footprint"] is not None and len(r["footprint"]) >= 3]
 
+    looks = []
+    for r in records:
+        if r["footprint"] is None or len(r["footprint"]) < 3:
+            continue
+        kept = next((row for row in r["frames"] if row.get("status") == "kept"), None)
+        if kept is None:
+            continue
+        h = float(kept["agl_m"]) - opts.canopy_height_m
+        looks.append(D.Look(int(kept["frame_index"]), r["footprint"], (float(kept["north_m"]), float(kept["east_m"])),
+                            h * math.tan(math.radians(opts.max_off_nadir_deg))))
     suspects = D.aggregate(
         detections,
+        looks=looks,
         origin=origin,
-        options=D.ClusterOptions(max_link_m=opts.link_max_m, min_frames=opts.min_frames_confirmed),
+        options=D.ClusterOptions(max_link_m=opts.link_max_m, min_frames=opts.min_frames_confirmed,
+                                 gps_sigma_m=ctx.budget.gps_sigma_m),
     )
     suspects["first_seen_utc"] = _utc_strings(suspects["first_t_log_s"].to_numpy(float), flight.utc_offset_s)
     sev = D.SeverityClasses(tuple(opts.severity_limits))  # type: ignore[arg-type]

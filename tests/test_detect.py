@@ -182,7 +182,7 @@ def test_aggregate_two_plants_weighted():
     sig = np.full(len(pts), 0.5)
     sig[0] = 0.1  # one precise look dominates plant A
     d = _dets(pts, sig, frames=list(range(10)))
-    s = D.aggregate(d, origin=ORIGIN)
+    s = D.aggregate(d, origin=ORIGIN, options=D.ClusterOptions(gps_sigma_m=0.0))
     assert len(s) == 2
     assert set(s.n_hits) == {6, 4}
     sa = s[s.n_hits == 6].iloc[0]
@@ -198,13 +198,26 @@ def test_aggregate_respects_uncertainty_and_max_link():
     pts = np.array([[0.0, 0.0], [1.0, 0.0], [30.0, 0.0], [31.0, 0.0]])
     # precise pair 1 m apart: separate; vague pair 1 m apart: merged
     d = _dets(pts, [0.05, 0.05, 1.0, 1.0], frames=[1, 2, 3, 4])
-    s = D.aggregate(d, origin=ORIGIN, options=D.ClusterOptions(min_link_m=0.2))
+    s = D.aggregate(d, origin=ORIGIN, options=D.ClusterOptions(min_link_m=0.2, gps_sigma_m=0.0))
     assert sorted(s.n_hits) == [1, 1, 2]
     assert set(s[s.n_hits == 1].status) == {"tentative"}
     # a chain of points 2 m apart with huge sigma is cut by max_link
     chain = np.column_stack([np.arange(10) * 3.0, np.zeros(10)])
     s2 = D.aggregate(_dets(chain, [5.0] * 10, list(range(10))), origin=ORIGIN)
     assert len(s2) == 10
+
+
+def test_shared_gps_bias_links_close_looks_not_distant_passes():
+    o = D.ClusterOptions(gps_sigma_m=1.27, gps_corr_s=60.0)
+    s = np.full(2, 1.85)  # DRMS: mostly GNSS (2 * 1.27**2 = 3.2 of 3.42)
+    near_t = D.link_radius_m(s[:1], s[1:], np.array([1.0]), o)[0]
+    far_t = D.link_radius_m(s[:1], s[1:], np.array([600.0]), o)[0]
+    assert near_t < 1.5 and far_t == o.max_link_m
+    # a dense carpet of detections is cut into bins, not one field-sized suspect
+    g = np.stack(np.meshgrid(np.arange(0, 20, 0.25), np.arange(0, 20, 0.25)), -1).reshape(-1, 2)
+    lab = D.cluster_labels(g[:, 0], g[:, 1], np.full(len(g), 0.3), D.ClusterOptions(gps_sigma_m=0.0))
+    sizes = pd.Series(lab).value_counts()
+    assert len(sizes) > 20 and sizes.max() <= (2.5 / 0.25 + 1) ** 2
 
 
 def test_aggregate_empty():

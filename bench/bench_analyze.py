@@ -1,0 +1,169 @@
+"""Benchmark ``tarspot analyze`` against decoding the same video with PyAV, and its peak memory.
+
+Usage::
+
+    python bench/bench_analyze.py                       # 1-min and 3-min 720p videos, made here
+    python bench/bench_analyze.py --long-minutes 10     # the issue's 1 vs 10 minute comparison
+    python bench/bench_analyze.py --video V.mp4 --log L.bin --time-offset 0
+
+Measures, on the same video, one run each (wall clock, 2-core machine shared by others, so run it
+when the machine is quiet):
+
+* ``decode``: PyAV decoding every frame to RGB (``frame.to_ndarray(format="rgb24")``), nothing else;
+* ``analyze``: ``tarspot analyze`` with default sampling, all outputs including the report;
+* ``analyze-kf``: ``--every 1 --keyframes-only`` (only keyframes are decoded);
+* peak RSS of each analyze run (a fresh subprocess), for the short and the long video.
+
+Without ``--video`` it makes survey videos itself: tarspot's synthetic lawnmower log
+(``tarspot.logs.synth.demo_flight``) written as DataFlash, and a maize-like ground texture with
+dry patches warped into each frame by the ground->image homography of the HERO8 Linear profile
+(flat ground, the log's pose), encoded H.264 1280x720 at 29.97 fps with a 15-frame GOP.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+
+def make_survey(folder: Path, minutes: float, *, width: int = 1280, height: int = 720,
+                fps: Fraction = Fraction(30000, 1001), seed: int = 0) -> tuple[Path, Path, float]:
+    """Write ``flight.bin`` + ``flight.mp4`` into ``folder``; returns (video, log, time offset)."""
+    import av
+    import cv2
+
+    from tarspot.geo.camera import Camera
+    from tarspot.geo.project import ground_to_pixels
+    from tarspot.logs import write_flight
+    from tarspot.logs.synth import demo_flight
+
+    folder.mkdir(parents=True, exist_ok=True)
+    video, log = folder / "flight.mp4", folder / "flight.bin"
+    offset = 2.0
+    dur = minutes * 60.0
+    fl = demo_flight(dur + offset + 3.0, rate_hz=50.0, seed=seed)
+    if not log.exists():
+        write_flight(fl, log)
+    if video.exists():
+        return video, log, offset
+    rng = np.random.default_rng(seed)
+    pos = fl.position
+    n_lo, n_hi = pos.north_m.min() - 25, pos.north_m.max() + 25
+    e_lo, e_hi = pos.east_m.min() - 25, pos.east_m.max() + 25
+    res = 0.03
+    th, tw = int((n_hi - n_lo) / res), int((e_hi - e_lo) / res)
+    noise = cv2.resize(rng.normal(0, 1, (th // 8, tw // 8)).astype(np.float32), (tw, th))
+    fine = rng.normal(0, 1, (th, tw)).astype(np.float32)
+    shade = 1.0 + 0.15 * noise + 0.12 * fine
+    tex = np.clip(np.array([58.0, 118.0, 42.0], np.float32) * shade[..., None], 0, 255).astype(np.uint8)
+    for _ in range(int((n_hi - n_lo) * (e_hi - e_lo) / 150)):
+        c = (int(rng.uniform(0, tw)), int(rng.uniform(0, th)))
+        cv2.ellipse(tex, c, (int(rng.uniform(5, 20)), int(rng.uniform(3, 10))), float(rng.uniform(0, 180)),
+                    0, 360, (205, 172, 88), -1)
+    del noise, fine, shade
+    cam = Camera.load("hero8-linear", width=width, height=height)
+    with av.open(str(video), "w") as out:
+        st = out.add_stream("libx264", rate=fps)
+        st.width, st.height, st.pix_fmt = width, height, "yuv420p"
+        st.options = {"g": "15", "crf": "23", "preset": "ultrafast"}
+        n = int(dur * float(fps))
+        t_all = np.arange(n) / float(fps) + offset
+        P = fl.at("position", t_all)
+        A = fl.at("attitude", t_all)
+        for k in range(n):
+            p, a = P.iloc[k], A.iloc[k]
+            h = -float(p.down_m)
+            # ground square around nadir -> image, then texture px -> image homography
+            g = np.array([[-10, -10], [-10, 10], [10, 10], [10, -10]], float)
+            u, v, ok = ground_to_pixels(cam, g[:, 0], g[:, 1], roll_rad=a.roll_rad, pitch_rad=a.pitch_rad,
+                                        yaw_rad=a.yaw_rad, height_m=h)
+            src = np.column_stack([(p.east_m + g[:, 1] - e_lo) / res, (n_hi - p.north_m - g[:, 0]) / res])
+            H = cv2.getPerspectiveTransform(src.astype(np.float32), np.column_stack([u, v]).astype(np.float32))
+            img = cv2.warpPerspective(tex, H, (width, height), flags=cv2.INTER_LINEAR)
+            fr = av.VideoFrame.from_ndarray(img, format="rgb24")
+            fr.pts = k
+            fr.time_base = 1 / fps
+            for pkt in st.encode(fr):
+                out.mux(pkt)
+        for pkt in st.encode():
+            out.mux(pkt)
+    return video, log, offset
+
+
+def decode_all(video: Path) -> tuple[float, int]:
+    import av
+
+    t0 = time.perf_counter()
+    n = 0
+    with av.open(str(video)) as c:
+        s = c.streams.video[0]
+        s.thread_type = "AUTO"
+        for f in c.decode(s):
+            f.to_ndarray(format="rgb24")
+            n += 1
+    return time.perf_counter() - t0, n
+
+
+def run_analyze(video: Path, log: Path, out: Path, offset: float, *extra: str) -> tuple[float, float, dict]:
+    """Wall time, peak RSS (MB) and summary of one analyze run in a fresh subprocess."""
+    code = (
+        "import json,resource,sys,time;from tarspot.cli.main import main\n"
+        "t=time.perf_counter()\n"
+        "try:\n main(sys.argv[1:])\nexcept SystemExit as e:\n code=e.code\n"
+        "print(json.dumps({'wall':time.perf_counter()-t,'code':code,"
+        "'rss_mb':resource.getrusage(resource.RUSAGE_SELF).ru_maxrss/1024}),file=sys.stderr)\n"
+    )
+    cmd = [sys.executable, "-c", code, "-q", "analyze", str(video), str(log), "--out", str(out), "--overwrite",
+           "--no-resume", "--time-offset", str(offset), "--sync", "manual", "--json", *extra]
+    p = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    stats = json.loads(p.stderr.strip().splitlines()[-1])
+    if stats["code"] not in (0, None):
+        raise SystemExit(f"analyze failed: {p.stderr[-2000:]}")
+    return stats["wall"], stats["rss_mb"], json.loads(p.stdout)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--video", type=Path)
+    ap.add_argument("--log", type=Path)
+    ap.add_argument("--time-offset", type=float, default=None)
+    ap.add_argument("--minutes", type=float, default=1.0)
+    ap.add_argument("--long-minutes", type=float, default=3.0)
+    ap.add_argument("--workdir", type=Path, default=None)
+    a = ap.parse_args()
+    work = a.workdir or Path(tempfile.mkdtemp(prefix="tarspot-bench-"))
+    rows = []
+    if a.video:
+        cases = [("given", a.video, a.log, a.time_offset if a.time_offset is not None else 0.0)]
+    else:
+        cases = []
+        for m in (a.minutes, a.long_minutes):
+            t0 = time.perf_counter()
+            v, lg, off = make_survey(work / f"{m:g}min", m)
+            print(f"made {m:g}-min survey in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+            cases.append((f"{m:g} min", v, lg, off))
+    for name, v, lg, off in cases:
+        dec, n = decode_all(v)
+        wall, rss, summ = run_analyze(v, lg, work / "out", off)
+        wall_kf, rss_kf, _ = run_analyze(v, lg, work / "out-kf", off, "--every", "1", "--keyframes-only")
+        rows.append({"video": name, "frames": n, "decode_s": round(dec, 2), "analyze_s": round(wall, 2),
+                     "ratio": round(wall / dec, 2), "analyze_kf_s": round(wall_kf, 2),
+                     "ratio_kf": round(wall_kf / dec, 2), "peak_rss_mb": round(rss, 0),
+                     "peak_rss_kf_mb": round(rss_kf, 0), "frames_kept": summ["frames_kept"],
+                     "suspects": summ["suspects"], "cpus": os.cpu_count(),
+                     "load_1min": round(os.getloadavg()[0], 2)})
+        print(json.dumps(rows[-1]), file=sys.stderr)
+    print(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,104 @@
+"""Pieces of the analyze pipeline: checkpoint robustness, per-frame processing, helpers."""
+
+from __future__ import annotations
+
+import math
+import pickle
+
+import numpy as np
+import pytest
+from test_detect_support import PinholeCam, pinhole_to_ground
+
+from tarspot import detect as D
+from tarspot import pipeline as P
+from tarspot.color import LutSegmenter, paper_sets
+from tarspot.errors import InputError
+from tarspot.geo.earth import Origin
+
+
+def test_checkpoint_survives_a_torn_tail(tmp_path):
+    ck = P.Checkpoint(tmp_path, "abc")
+    ck.open([])
+    for k in range(3):
+        ck.append({"pos_end": k + 1, "frames": [{"i": k}]})
+    ck.close()
+    with open(ck.path, "ab") as fh:  # a crash mid-record
+        fh.write(pickle.dumps({"key": "abc", "pos_end": 99})[:7])
+    recs = P.Checkpoint(tmp_path, "abc").load()
+    assert [r["pos_end"] for r in recs] == [1, 2, 3]
+    # another fingerprint ignores (and on open replaces) the old file
+    other = P.Checkpoint(tmp_path, "zzz")
+    assert other.load() == []
+    other.open([])
+    other.close()
+    assert not ck.path.exists()
+    other.remove()
+    assert not (tmp_path / P.CHECKPOINT_DIR).exists()
+
+
+def test_fingerprint_ignores_output_only_options(tmp_path):
+    v, lg = tmp_path / "v.mp4", tmp_path / "l.bin"
+    v.write_bytes(b"x")
+    lg.write_bytes(b"y")
+    a = P.fingerprint(v, lg, P.AnalyzeOptions(out_dir="a", overwrite=True))
+    b = P.fingerprint(v, lg, P.AnalyzeOptions(out_dir="b", workers=1))
+    c = P.fingerprint(v, lg, P.AnalyzeOptions(cell_m=3.0))
+    assert a == b != c
+
+
+def _ctx(cam, **kw):
+    seg = LutSegmenter(paper_sets())
+    base = dict(camera=cam, origin=Origin(40, -88, 200), budget=D.ErrorBudget(), grid=D.GridSpec(),
+                set_names=seg.names, map_set="lab", open_px=1, min_area_px=4, max_off_nadir_deg=60,
+                project=pinhole_to_ground)
+    base.update(kw)
+    return seg, P.FrameContext(**base)
+
+
+def test_process_frame_keeps_dry_leaves_in_canopy_not_on_soil():
+    cam = PinholeCam()
+    img = np.empty((360, 640, 3), np.uint8)
+    img[:, :320] = (60, 120, 40)          # canopy on the left
+    img[:, 320:] = (150, 120, 80)         # bare soil on the right
+    img[100:110, 100:112] = (205, 172, 88)   # dry leaf inside the canopy
+    img[200:210, 500:512] = (205, 172, 88)   # the same colour on soil (residue)
+    seg, ctx = _ctx(cam)
+    pose = D.ViewPose(frame_index=3, t_video_s=1.0, t_log_s=2.0, north_m=0, east_m=0, down_m=-10,
+                      height_m=10)
+    scores, det, cells, fp = P.process_frame(img, seg.bits(img), pose, ctx)
+    # soil of this colour also passes the Lab box: only a strip beside the canopy edge may count
+    assert (det.u_px < 340).all()
+    leaf = det[(abs(det.u_px - 105.5) < 2) & (abs(det.v_px - 104.5) < 2)]
+    assert len(leaf) == 1 and 110 <= leaf.iloc[0].area_px <= 120  # opening rounds the corners
+    assert not ((det.u_px > 450) & (det.v_px > 150)).any()  # the residue far out on soil
+    assert scores["veg_frac"] == pytest.approx(0.5, abs=0.01)
+    assert fp.shape[1] == 2 and len(fp) >= 4
+    # with the plant-neighbourhood rule off, the residue is a detection too
+    seg, ctx0 = _ctx(cam, canopy_radius_m=0.0)
+    _, det0, _, _ = P.process_frame(img, seg.bits(img), pose, ctx0)
+    assert len(det0) >= 2
+
+
+def test_thumbnail_is_a_jpeg():
+    import cv2
+
+    img = np.zeros((100, 200, 3), np.uint8)
+    img[40:50, 90:110] = (255, 200, 0)
+    jpg = P.crop_thumbnail(img, {"bbox_u0_px": 90, "bbox_v0_px": 40, "bbox_u1_px": 110, "bbox_v1_px": 50})
+    dec = cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR)
+    assert jpg[:2] == b"\xff\xd8" and dec.shape == (128, 128, 3)
+
+
+def test_heading_from_track_and_set_choice():
+    n = np.array([0.0, 1.0, 2.0, 2.0, 2.0])
+    e = np.array([0.0, 0.0, 0.0, 1.0, 2.0])
+    yaw = P._heading_from_track(n, e)
+    assert yaw[0] == pytest.approx(0.0) and yaw[-1] == pytest.approx(math.pi / 2)
+    sets = paper_sets()
+    assert P._map_set_name(sets, "lab") == "lab" and P._map_set_name(sets, "YCbCr") == "ycbcr"
+    with pytest.raises(InputError):
+        P._map_set_name(sets, "xyz")
+
+
+def test_default_out_dir():
+    assert str(P.default_out_dir("/data/GH010042.MP4")) == "tarspot-out/GH010042"
