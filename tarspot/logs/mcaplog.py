@@ -158,11 +158,13 @@ def ned_frd_to_enu_flu(
 
 
 # ====================================================================== writing
-def _nums(a: np.ndarray, fmt: str = "r") -> list[str]:
-    vals = np.asarray(a, dtype=np.float64).tolist()
-    if fmt == "r":
-        return [repr(v) if v == v and v not in (np.inf, -np.inf) else "null" for v in vals]
-    return [format(v, fmt) if v == v and v not in (np.inf, -np.inf) else "null" for v in vals]
+def _nums(a: np.ndarray) -> list[str]:
+    """JSON number text for every value (shortest exact repr); NaN and infinities as null."""
+    arr = np.asarray(a, dtype=np.float64)
+    out = [repr(v) for v in arr.tolist()]
+    for i in np.flatnonzero(~np.isfinite(arr)).tolist():
+        out[i] = "null"
+    return out
 
 
 def _stamps(t_s: np.ndarray) -> tuple[list[int], list[str]]:
