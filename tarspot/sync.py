@@ -51,6 +51,7 @@ __all__ = [
     "align_gyro",
     "align_manual",
     "align_trigger",
+    "body_rates_from_attitude",
     "check_overlap",
     "frame_poses",
     "image_motion_rates",
@@ -275,7 +276,30 @@ def _log_rates(flight: Flight) -> tuple[FloatArray, FloatArray, str]:
         ok = np.isfinite(v).all(axis=1)
         if ok.sum() >= 10:
             return rates["t_s"].to_numpy(np.float64)[ok], v[ok], "body rates"
-    raise MissingDataError("log has no IMU gyro or body rates: this sync method needs one")
+    att = flight.attitude
+    if len(att) >= 20:
+        a = att[["roll_rad", "pitch_rad", "yaw_rad"]].to_numpy(np.float64)
+        ok = np.isfinite(a).all(axis=1)
+        t = att["t_s"].to_numpy(np.float64)[ok]
+        if ok.sum() >= 20 and np.median(np.diff(t)) <= 0.1:
+            return t, body_rates_from_attitude(t, a[ok]), "body rates derived from attitude"
+    raise MissingDataError(
+        "log has no IMU gyro, body rates or attitude (>= 10 Hz): this sync method needs one"
+    )
+
+
+def body_rates_from_attitude(t_s: FloatArray, rpy_rad: FloatArray) -> FloatArray:
+    """Body FRD rates (N, 3) from ZYX Euler angles (N, 3) by differentiation (yaw unwrapped).
+
+    ``p = phi' - psi' sin(theta)``, ``q = theta' cos(phi) + psi' sin(phi) cos(theta)``,
+    ``r = -theta' sin(phi) + psi' cos(phi) cos(theta)``.
+    """
+    phi, theta, psi = rpy_rad[:, 0], rpy_rad[:, 1], np.unwrap(rpy_rad[:, 2])
+    dphi, dtheta, dpsi = (np.gradient(x, t_s) for x in (np.unwrap(phi), theta, psi))
+    p = dphi - dpsi * np.sin(theta)
+    q = dtheta * np.cos(phi) + dpsi * np.sin(phi) * np.cos(theta)
+    r = -dtheta * np.sin(phi) + dpsi * np.cos(phi) * np.cos(theta)
+    return np.column_stack([p, q, r])
 
 
 def _log_span(flight: Flight) -> tuple[float, float]:
@@ -978,7 +1002,7 @@ def _align_auto(
         res = seed.residual_s if math.isfinite(seed.residual_s) else 1.0
         search = float(np.clip(4.0 * res + 1.5, 1.5, 10.0))
     refine_errors: list[str] = []
-    has_rates = flight.has("imu") or flight.has("rates")
+    has_rates = flight.has("imu") or flight.has("rates") or len(flight.attitude) >= 20
     if tel is not None and len(tel.gyro) and has_rates:
         try:
             al = align_gyro(tel, flight, seed=seed, search_s=search, progress=progress)
@@ -994,7 +1018,9 @@ def _align_auto(
         except (SyncError, MissingDataError) as exc:
             refine_errors.append(f"flow: {exc}")
     if not has_rates:
-        refine_errors.append("log has no IMU gyro or body rates: gyro/flow refinement unavailable")
+        refine_errors.append(
+            "log has no IMU gyro, body rates or attitude: gyro/flow refinement unavailable"
+        )
     if seed is not None:
         return seed.with_notes(*notes, *refine_errors, "auto: using the seed alone (not refined)")
     if flight.has("triggers"):

@@ -132,7 +132,7 @@ def test_gyro_errors() -> None:
     no_imu = Flight.build(
         position=pd.DataFrame({"t_s": [0.0, 1.0], "north_m": 0.0, "east_m": 0.0, "down_m": 0.0})
     )
-    with pytest.raises(MissingDataError, match="IMU gyro or body rates"):
+    with pytest.raises(MissingDataError, match="IMU gyro, body rates or attitude"):
         align_gyro(camera_gyro(), no_imu)
     still = Telemetry.from_frames(
         gyro=pd.DataFrame(
@@ -318,3 +318,23 @@ def test_trigger_events_unrelated_to_frames_get_no_confidence() -> None:
     al = align_trigger(ft, fl)
     assert al.confidence < 0.2
     assert any("not captures of this camera" in n for n in al.notes)
+
+
+def test_gyro_against_rates_derived_from_attitude() -> None:
+    """A log with attitude only (no IMU, no rates): body rates come from the Euler angles."""
+    from scipy.spatial.transform import Rotation
+
+    t = np.arange(0.0, 300.0, 1 / 50.0)
+    w = body_rates(t)
+    # integrate the body rates into an attitude (quaternion product per step)
+    rot = [Rotation.identity()]
+    for k in range(len(t) - 1):
+        rot.append(rot[-1] * Rotation.from_rotvec(0.5 * (w[k] + w[k + 1]) / 50.0))
+    ypr = Rotation.concatenate(rot).as_euler("ZYX")
+    att = pd.DataFrame(
+        {"t_s": t, "roll_rad": ypr[:, 2], "pitch_rad": ypr[:, 1], "yaw_rad": ypr[:, 0]}
+    )
+    fl = Flight.build(attitude=att)
+    al = align_gyro(camera_gyro(120.0), fl)
+    assert abs(al.b - B_TRUE) < 0.01  # one 50 Hz attitude sample is 20 ms
+    assert any("derived from attitude" in n for n in al.notes)
