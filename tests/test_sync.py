@@ -324,7 +324,7 @@ def test_gyro_against_rates_derived_from_attitude() -> None:
     """A log with attitude only (no IMU, no rates): body rates come from the Euler angles."""
     from scipy.spatial.transform import Rotation
 
-    t = np.arange(0.0, 300.0, 1 / 50.0)
+    t = np.arange(0.0, 150.0, 1 / 50.0)
     w = body_rates(t)
     # integrate the body rates into an attitude (quaternion product per step)
     rot = [Rotation.identity()]
@@ -335,6 +335,6 @@ def test_gyro_against_rates_derived_from_attitude() -> None:
         {"t_s": t, "roll_rad": ypr[:, 2], "pitch_rad": ypr[:, 1], "yaw_rad": ypr[:, 0]}
     )
     fl = Flight.build(attitude=att)
-    al = align_gyro(camera_gyro(120.0), fl)
+    al = align_gyro(camera_gyro(60.0), fl)
     assert abs(al.b - B_TRUE) < 0.01  # one 50 Hz attitude sample is 20 ms
     assert any("derived from attitude" in n for n in al.notes)
