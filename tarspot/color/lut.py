@@ -86,33 +86,53 @@ def colours(start: int, stop: int) -> NDArray[np.uint8]:
     return out
 
 
+def _build_chunk(
+    sets: Sequence[ThresholdSet], spaces: Sequence[str], start: int, stop: int
+) -> NDArray[np.uint8]:
+    rgb = colours(start, stop)
+    acc = np.zeros(stop - start, dtype=np.uint8)
+    for space in spaces:
+        values = convert(rgb, space)
+        for i, s in enumerate(sets):
+            if s.space == space:
+                acc |= s.mask_values(values).astype(np.uint8) << i
+    return acc
+
+
 def build_lut(
-    sets: Sequence[ThresholdSet], *, progress: ProgressFn | None = None
+    sets: Sequence[ThresholdSet],
+    *,
+    workers: int | None = None,
+    progress: ProgressFn | None = None,
 ) -> NDArray[np.uint8]:
     """Evaluate the reference masks of ``sets`` for all 2**24 colours (a few seconds).
+
+    Chunks of 2**20 colours are evaluated on ``workers`` threads (default: up to 2; numpy
+    releases the GIL in the conversions). Every chunk is elementwise reference maths, so the
+    table does not depend on the number of threads.
 
     Returns
     -------
     (2**24,) uint8
         Bit i of entry ``r | g << 8 | b << 16`` is set when that colour is in set i.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     if len(sets) > MAX_SETS:
         raise ValueError(f"at most {MAX_SETS} sets per table, got {len(sets)}")
     lut = np.zeros(N_COLOURS, dtype=np.uint8)
     spaces = [s for s in SPACES if any(t.space == s for t in sets)]
+    n = workers if workers is not None else min(2, os.cpu_count() or 1)
     t0 = time.perf_counter()
-    for start in range(0, N_COLOURS, _CHUNK):
-        stop = start + _CHUNK
-        rgb = colours(start, stop)
-        acc = np.zeros(stop - start, dtype=np.uint8)
-        for space in spaces:
-            values = convert(rgb, space)
-            for i, s in enumerate(sets):
-                if s.space == space:
-                    acc |= s.mask_values(values).astype(np.uint8) << i
-        lut[start:stop] = acc
-        if progress is not None:
-            progress(stop >> 20, N_COLOURS >> 20, "Mi colours")
+    starts = list(range(0, N_COLOURS, _CHUNK))
+    done = 0
+    with ThreadPoolExecutor(max_workers=max(1, n)) as pool:
+        futures = [(st, pool.submit(_build_chunk, sets, spaces, st, st + _CHUNK)) for st in starts]
+        for st, fut in futures:
+            lut[st : st + _CHUNK] = fut.result()
+            done += 1
+            if progress is not None:
+                progress(done, len(starts), "Mi colours")
     log.info("built colour LUT for %d set(s) in %.1f s", len(sets), time.perf_counter() - t0)
     return lut
 
