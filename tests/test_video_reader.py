@@ -244,3 +244,29 @@ def test_truncated_file_decodes_the_prefix_and_says_so(tmp_path: Path) -> None:
     from tarspot.video.info import describe_video
 
     assert any("truncated" in w for w in describe_video(cut)["warnings"])
+
+
+@pytest.mark.parametrize(
+    ("codec", "bframes", "start_ms", "steps"),
+    [
+        ("libx264", 0, 0, [33]),
+        ("libx264", 3, 0, [33]),
+        ("libx264", 2, 700, [33, 50, 20, 100, 33]),  # empty edit + VFR + B-frames
+        ("libx265", 0, 0, [40]),
+    ],
+)
+def test_sample_table_times_match_the_demuxer(
+    tmp_path: Path, codec, bframes, start_ms, steps
+) -> None:
+    """The index read from stts/ctts/stss/elst (no media read) equals FFmpeg's packet pts."""
+    from tarspot.video.reader import sample_table_times
+
+    pts = start_ms + np.concatenate([[0], np.cumsum((steps * 12)[:47])])
+    p = encode(tmp_path / "t.mp4", pts, codec=codec, bframes=bframes)
+    table = sample_table_times(p)
+    assert table is not None
+    v = open_video(p)
+    demux_t, demux_key = v._demux_index(0)
+    np.testing.assert_allclose(table[0], demux_t, atol=1e-9)
+    np.testing.assert_array_equal(table[1], demux_key)
+    np.testing.assert_allclose(v.frame_times(), pts / 1000, atol=1e-9)

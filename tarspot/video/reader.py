@@ -27,7 +27,15 @@ from tarspot.video.gpmf import Payload, Telemetry, merge_telemetry, parse_payloa
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Chapter", "Frame", "Video", "find_chapters", "open_video", "read_mp4_header"]
+__all__ = [
+    "Chapter",
+    "Frame",
+    "Video",
+    "find_chapters",
+    "open_video",
+    "read_mp4_header",
+    "sample_table_times",
+]
 
 #: GoPro file names: G + (H|X|P|OPR) + 2-digit chapter + 4-digit recording id.
 CHAPTER_RE = re.compile(r"^G(H|X|P|OPR|L)(\d{2})(\d{4})\.(MP4|mp4|MOV|mov)$")
@@ -331,25 +339,58 @@ class Video:
     def _chapter_index(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """(sorted local pts (s), keyframe flags) of every presented frame of chapter ``i``."""
         if i not in self._index:
-            av = _av()
             ch = self.chapters[i]
-            pts: list[float] = []
-            key: list[bool] = []
-            with av.open(str(ch.path)) as c:
-                s = c.streams.video[0]
-                _discard_others(c, s)
-                tb = s.time_base
-                try:
-                    for pkt in c.demux(s):
-                        if pkt.pts is None or pkt.is_discard:
-                            continue
-                        pts.append(float(pkt.pts * tb))
-                        key.append(bool(pkt.is_keyframe))
-                except av.error.FFmpegError as exc:
-                    log.warning("%s: index truncated (%s)", ch.path.name, exc)
-            order = np.argsort(pts, kind="stable")
-            self._index[i] = (np.asarray(pts)[order], np.asarray(key, dtype=bool)[order])
+            table = None
+            try:
+                table = sample_table_times(ch.path)
+            except (OSError, struct.error, ValueError) as exc:
+                log.debug("%s: sample tables unreadable (%s)", ch.path.name, exc)
+            if table is not None and self._table_agrees(i, table[0]):
+                self._index[i] = table
+            else:
+                self._index[i] = self._demux_index(i)
         return self._index[i]
+
+    def _demux_pts(self, i: int, limit: int | None = None) -> tuple[list[float], list[bool]]:
+        av = _av()
+        ch = self.chapters[i]
+        pts: list[float] = []
+        key: list[bool] = []
+        with av.open(str(ch.path)) as c:
+            s = c.streams.video[0]
+            _discard_others(c, s)
+            tb = s.time_base
+            try:
+                for pkt in c.demux(s):
+                    if pkt.pts is None or pkt.is_discard:
+                        continue
+                    pts.append(float(pkt.pts * tb))
+                    key.append(bool(pkt.is_keyframe))
+                    if limit is not None and len(pts) >= limit:
+                        break
+            except av.error.FFmpegError as exc:
+                log.warning("%s: index truncated (%s)", ch.path.name, exc)
+        return pts, key
+
+    def _demux_index(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        pts, key = self._demux_pts(i)
+        order = np.argsort(pts, kind="stable")
+        return np.asarray(pts)[order], np.asarray(key, dtype=bool)[order]
+
+    def _table_agrees(self, i: int, table_pts: np.ndarray) -> bool:
+        """Check the sample-table times against the demuxer's on the first packets."""
+        ch = self.chapters[i]
+        if self.missing_frames or len(table_pts) != ch.n_frames:
+            return False
+        pts, _ = self._demux_pts(i, limit=48)
+        if not pts:
+            return False
+        head = np.sort(np.asarray(pts))
+        # B-frames: the first packets in decode order are not the first in presentation order,
+        # but every one of them must be a table time.
+        j = np.clip(np.searchsorted(table_pts, head), 1, len(table_pts) - 1)
+        near = np.minimum(np.abs(table_pts[j] - head), np.abs(table_pts[j - 1] - head))
+        return bool(np.all(near < 1e-6)) and abs(float(table_pts[0]) - float(head[0])) < 1e-6
 
     def frame_times(self) -> np.ndarray:
         """Presentation time (s, joined clock) of every frame, from the demuxed packets."""
@@ -672,6 +713,142 @@ def _boxes(buf: bytes, pos: int, end: int) -> Iterator[tuple[bytes, int, int]]:
         pos += size
 
 
+def _read_moov(path: str | Path) -> bytes | None:
+    """The ``moov`` box (header included) of an MP4, read by seeking over the other boxes."""
+    p = Path(path)
+    with open(p, "rb") as fh:
+        size_total = p.stat().st_size
+        pos = 0
+        while pos + 8 <= size_total:
+            fh.seek(pos)
+            hdr = fh.read(16)
+            if len(hdr) < 8:
+                return None
+            size, kind = struct.unpack(">I4s", hdr[:8])
+            if size == 1 and len(hdr) >= 16:
+                size = struct.unpack(">Q", hdr[8:16])[0]
+            elif size == 0:
+                size = size_total - pos
+            if size < 8:
+                return None
+            if kind == b"moov":
+                if size > 512 * 1024 * 1024 or pos + size > size_total:
+                    return None
+                fh.seek(pos)
+                return fh.read(size)
+            pos += size
+    return None
+
+
+def _child(buf: bytes, s: int, e: int, kind: bytes) -> tuple[int, int] | None:
+    for k, s2, e2 in _boxes(buf, s, e):
+        if k == kind:
+            return s2, e2
+    return None
+
+
+def _path(buf: bytes, s: int, e: int, *kinds: bytes) -> tuple[int, int] | None:
+    span: tuple[int, int] | None = (s, e)
+    for k in kinds:
+        if span is None:
+            return None
+        span = _child(buf, span[0], span[1], k)
+    return span
+
+
+def sample_table_times(path: str | Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """Presentation times (s, sorted) and keyframe flags of the first video track, computed from
+    the MP4 sample tables (``stts``, ``ctts``, ``stss``, ``elst``) without reading media data.
+
+    Follows FFmpeg's edit-list handling for the common layouts (optional leading empty edits,
+    then one media edit): ``pts = (dts + ctts - media_time) / timescale + empty_edits``, samples
+    outside the edit dropped. Returns None for anything else (fragmented files, several media
+    edits, missing tables) so the caller can fall back to demuxing.
+    """
+    moov = _read_moov(path)
+    if moov is None:
+        return None
+    mvhd = _child(moov, 8, len(moov), b"mvhd")
+    if mvhd is None:
+        return None
+    v = moov[mvhd[0]]
+    movie_ts = struct.unpack(
+        ">I", moov[mvhd[0] + (20 if v == 1 else 12) : mvhd[0] + (24 if v == 1 else 16)]
+    )[0]
+    for kind, ts, te in _boxes(moov, 8, len(moov)):
+        if kind != b"trak":
+            continue
+        hdlr = _path(moov, ts, te, b"mdia", b"hdlr")
+        if hdlr is None or moov[hdlr[0] + 8 : hdlr[0] + 12] != b"vide":
+            continue
+        mdhd = _path(moov, ts, te, b"mdia", b"mdhd")
+        stbl = _path(moov, ts, te, b"mdia", b"minf", b"stbl")
+        if mdhd is None or stbl is None or movie_ts == 0:
+            return None
+        v = moov[mdhd[0]]
+        o = mdhd[0] + (20 if v == 1 else 12)
+        media_ts = struct.unpack(">I", moov[o : o + 4])[0]
+        stts = _child(moov, stbl[0], stbl[1], b"stts")
+        if stts is None or media_ts == 0:
+            return None
+        n_ent = struct.unpack(">I", moov[stts[0] + 4 : stts[0] + 8])[0]
+        ent = np.frombuffer(moov, dtype=">u4", count=2 * n_ent, offset=stts[0] + 8).reshape(-1, 2)
+        deltas = np.repeat(ent[:, 1].astype(np.int64), ent[:, 0].astype(np.int64))
+        n = len(deltas)
+        if n == 0:
+            return None
+        dts = np.concatenate([[0], np.cumsum(deltas)[:-1]])
+        cts = dts.copy()
+        ctts = _child(moov, stbl[0], stbl[1], b"ctts")
+        if ctts is not None:
+            n_ent = struct.unpack(">I", moov[ctts[0] + 4 : ctts[0] + 8])[0]
+            ent = np.frombuffer(moov, dtype=">i4", count=2 * n_ent, offset=ctts[0] + 8).reshape(
+                -1, 2
+            )
+            off = np.repeat(ent[:, 1].astype(np.int64), ent[:, 0].astype(np.int64))
+            if len(off) != n:
+                return None
+            cts = dts + off
+        key = np.ones(n, dtype=bool)
+        stss = _child(moov, stbl[0], stbl[1], b"stss")
+        if stss is not None:
+            n_ent = struct.unpack(">I", moov[stss[0] + 4 : stss[0] + 8])[0]
+            nums = np.frombuffer(moov, dtype=">u4", count=n_ent, offset=stss[0] + 8).astype(
+                np.int64
+            )
+            key[:] = False
+            key[nums[(nums >= 1) & (nums <= n)] - 1] = True
+        shift_s = 0.0
+        media_time = 0
+        media_dur: int | None = None
+        elst = _path(moov, ts, te, b"edts", b"elst")
+        if elst is not None:
+            v = moov[elst[0]]
+            n_ent = struct.unpack(">I", moov[elst[0] + 4 : elst[0] + 8])[0]
+            fmt, size = (">QqI", 20) if v == 1 else (">IiI", 12)
+            media_edits = 0
+            for j in range(n_ent):
+                o = elst[0] + 8 + j * size
+                seg, mt, _rate = struct.unpack(fmt, moov[o : o + size])
+                if mt == -1:
+                    if media_edits:
+                        return None
+                    shift_s += seg / movie_ts
+                    continue
+                media_edits += 1
+                media_time = mt
+                media_dur = int(round(seg / movie_ts * media_ts)) if seg else None
+            if media_edits > 1:
+                return None
+        keep = cts >= media_time
+        if media_dur is not None:
+            keep &= cts < media_time + media_dur
+        t = (cts[keep] - media_time) / media_ts + shift_s
+        order = np.argsort(t, kind="stable")
+        return t[order], key[keep][order]
+    return None
+
+
 def read_mp4_header(path: str | Path) -> dict[str, Any]:
     """GoPro facts from an MP4's ``moov/udta`` without reading the media data.
 
@@ -679,31 +856,8 @@ def read_mp4_header(path: str | Path) -> dict[str, Any]:
     ``model`` (``MINF`` in the ``udta/GPMF`` KLV), and the raw ``udta_gpmf`` keys found
     (``VFOV``, ``ZFOV``, ``EISA``...). Empty when the file has no such boxes.
     """
-    p = Path(path)
     out: dict[str, Any] = {}
-    with open(p, "rb") as fh:
-        size_total = p.stat().st_size
-        pos = 0
-        moov: bytes | None = None
-        while pos + 8 <= size_total:
-            fh.seek(pos)
-            hdr = fh.read(16)
-            if len(hdr) < 8:
-                break
-            size, kind = struct.unpack(">I4s", hdr[:8])
-            if size == 1 and len(hdr) >= 16:
-                size = struct.unpack(">Q", hdr[8:16])[0]
-            elif size == 0:
-                size = size_total - pos
-            if size < 8:
-                break
-            if kind == b"moov":
-                if size > 512 * 1024 * 1024:
-                    break
-                fh.seek(pos)
-                moov = fh.read(size)
-                break
-            pos += size
+    moov = _read_moov(path)
     if moov is None:
         return out
     for kind, s, e in _boxes(moov, 8, len(moov)):
