@@ -567,3 +567,32 @@ def test_tarspot_info_bad_input_exit_2(tmp_path: Path) -> None:
     )
     assert r.returncode == 2
     assert "PNG" in r.stderr and "Traceback" not in r.stderr
+
+
+# ---------------------------------------------------------------------- what the simulator writes
+@pytest.mark.parametrize("ext", list(EXTENSIONS))
+def test_simulator_style_flight_round_trips(ext: str, tmp_path: Path) -> None:
+    """SI controls (a unit string with commas) and the extra columns the simulator fills."""
+    base = demo_flight(
+        10.0, rate_hz=20.0, autopilot="px4" if ext == ".ulg" else "ardupilot", seed=2
+    )
+    g = base.gps.assign(vn_m_s=1.5, ve_m_s=-0.5, vd_m_s=0.1, course_rad=np.arctan2(-0.5, 1.5))
+    sp = base.setpoints.assign(vn_m_s=2.0, ve_m_s=0.0, vd_m_s=-0.25)
+    tr = base.triggers.assign(rel_alt_m=12.0, roll_rad=0.01, pitch_rad=-0.02, yaw_rad=1.0)
+    unit = "SI: N*m, N*m, N*m, N"
+    c = base.controls.assign(thrust=base.controls["thrust"] * 20.0)
+    src = base.replace(gps=g, setpoints=sp, triggers=tr, controls=c, controls_unit=unit)
+    got = read_flight(write_flight(src, tmp_path / f"sim{ext}"))
+    assert got.controls_unit == unit
+    np.testing.assert_allclose(got.controls["thrust"], c["thrust"], rtol=1e-6)
+    np.testing.assert_allclose(got.setpoints["vn_m_s"], 2.0, atol=1e-6)
+    np.testing.assert_allclose(got.setpoints["vd_m_s"], -0.25, atol=1e-6)
+    ok = np.isfinite(g["lat_deg"].to_numpy())
+    np.testing.assert_allclose(got.gps["vd_m_s"].to_numpy()[ok], 0.1, atol=1e-6)
+    np.testing.assert_allclose(
+        got.gps["course_rad"].to_numpy()[ok], np.arctan2(-0.5, 1.5), atol=1e-4
+    )
+    np.testing.assert_allclose(got.triggers["yaw_rad"], 1.0, atol=2e-4)
+    np.testing.assert_allclose(got.triggers["pitch_rad"], -0.02, atol=2e-4)
+    if ext in (".bin", ".log", ".csv", ".mcap"):
+        np.testing.assert_allclose(got.triggers["rel_alt_m"], 12.0, atol=0.006)

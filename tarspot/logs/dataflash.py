@@ -525,6 +525,10 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
         for a, key in (("N", "north_m"), ("E", "east_m"), ("D", "down_m")):
             got = psc[a]
             sp[key] = interp_to(t, got[0], _g(got[1], "TP" + a)) if got else np.full(len(t), np.nan)
+        for a, key in (("N", "vn_m_s"), ("E", "ve_m_s"), ("D", "vd_m_s")):
+            got = psc[a]
+            if got and "TV" + a in got[1]:
+                sp[key] = interp_to(t, got[0], _g(got[1], "TV" + a))
         streams["setpoints"] = frame(t, **sp)
         src["setpoints"] = "PSCN/PSCE/PSCD"
     else:
@@ -649,6 +653,8 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
             hdop=_g(tab, "HDop"),
             speed_m_s=_g(tab, "Spd"),
             utc_s=utc,
+            course_rad=wrap_pi(np.radians(_g(tab, "GCrs"))),
+            vd_m_s=_g(tab, "VZ"),
         )
 
     # -- fused global position
@@ -703,6 +709,10 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
                 lon_deg=_g(tab, "Lng"),
                 alt_m=_g(tab, "Alt"),
                 utc_s=utc,
+                rel_alt_m=_g(tab, "RelAlt"),
+                roll_rad=np.radians(_g(tab, "R")),
+                pitch_rad=np.radians(_g(tab, "P")),
+                yaw_rad=wrap_pi(np.radians(_g(tab, "Y"))),
             )
             src["triggers"] = name
             break
@@ -744,7 +754,7 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
     for s in messages:
         mm = re.match(r"tarspot: controls_unit=(.+)", s)
         if mm:
-            controls_unit = mm.group(1).strip()
+            controls_unit = unquote_unit(mm.group(1).strip())
     modes: list[dict[str, Any]] = []
     mode_tab = timed("MODE")
     if mode_tab:
@@ -785,6 +795,23 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
         extra=extra,
     )
     return finish_flight(streams, origin=origin, meta=meta, controls_unit=controls_unit, path=path)
+
+
+def quote_unit(unit: str) -> str:
+    """A unit string safe in a DataFlash string field (no commas: the text reader splits on them)."""
+    return unit.replace("%", "%25").replace(",", "%2C")
+
+
+def unquote_unit(text: str) -> str:
+    return text.replace("%2C", ",").replace("%25", "%")
+
+
+def _course_rad(g: pd.DataFrame) -> np.ndarray:
+    if "course_rad" in g:
+        return np.nan_to_num(col(g, "course_rad"))
+    if "vn_m_s" in g and "ve_m_s" in g:
+        return np.nan_to_num(np.arctan2(col(g, "ve_m_s"), col(g, "vn_m_s")))
+    return np.zeros(len(g))
 
 
 def _num(arr: np.ndarray | None, i: int) -> float | None:
@@ -969,7 +996,7 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
     head.append(_Msg("MSG", t_start, Message=fws[:64]))
     cu = flight.controls_unit
     if flight.has("controls") and cu and cu != "normalised":
-        head.append(_Msg("MSG", t_start, Message=f"tarspot: controls_unit={cu}"[:64]))
+        head.append(_Msg("MSG", t_start, Message=f"tarspot: controls_unit={quote_unit(cu)}"[:64]))
     mode = flight.meta.extra.get("mode_num", 3) if isinstance(flight.meta.extra, dict) else 3
     head.append(_Msg("MODE", t_start, Mode=mode, ModeNum=mode, Rsn=0))
     if params:
@@ -1016,8 +1043,8 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
                 Lng=col(g, "lon_deg", 0.0),
                 Alt=col(g, "alt_m", 0.0),
                 Spd=col(g, "speed_m_s", 0.0),
-                GCrs=col(g, "course_deg", 0.0),
-                VZ=col(g, "vz_m_s", 0.0),
+                GCrs=np.degrees(_course_rad(g)) % 360.0,
+                VZ=np.nan_to_num(col(g, "vd_m_s")),
                 Yaw=0.0,
                 U=1,
             )
@@ -1121,7 +1148,7 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
                         "TP" + a: tp,
                         "P" + a: interp_to(ts, pos["t_s"].to_numpy(), col(pos, key)),
                         "DV" + a: np.nan,
-                        "TV" + a: np.nan,
+                        "TV" + a: col(sp, vkey),
                         "V" + a: interp_to(ts, vel["t_s"].to_numpy(), col(vel, vkey)),
                         "DA" + a: np.nan,
                         "TA" + a: np.nan,
@@ -1194,7 +1221,17 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
         tt = tr_df["t_s"].to_numpy()
         wk, ms = utc_to_gps(col(tr_df, "utc_s"))
         alt = col(tr_df, "alt_m")
-        rel = alt - (flight.origin.alt_m if flight.origin else np.nan)
+        rel = (
+            col(tr_df, "rel_alt_m")
+            if "rel_alt_m" in tr_df
+            else alt - (flight.origin.alt_m if flight.origin else np.nan)
+        )
+
+        def trig_angle(c: str) -> np.ndarray:
+            if c in tr_df:
+                return col(tr_df, c)
+            return interp_to(tt, att["t_s"].to_numpy(), col(att, c), circular=c == "yaw_rad")
+
         base = dict(
             I=0,
             Img=col(tr_df, "seq", 0.0),
@@ -1205,10 +1242,9 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
             Alt=alt,
             RelAlt=rel,
             GPSAlt=alt,
-            R=np.degrees(interp_to(tt, att["t_s"].to_numpy(), col(att, "roll_rad"))),
-            P=np.degrees(interp_to(tt, att["t_s"].to_numpy(), col(att, "pitch_rad"))),
-            Y=np.degrees(interp_to(tt, att["t_s"].to_numpy(), col(att, "yaw_rad"), circular=True))
-            % 360.0,
+            R=np.degrees(trig_angle("roll_rad")),
+            P=np.degrees(trig_angle("pitch_rad")),
+            Y=np.degrees(trig_angle("yaw_rad")) % 360.0,
         )
         data.append(_Msg("TRIG", tt, **base))
         data.append(_Msg("CAM", tt, **base))

@@ -344,6 +344,9 @@ def _flight_from_ulog(ulog: Any, path: Path, scan: tuple[int, int, int]) -> Flig
             east_m=_f(sp, "y"),
             down_m=_f(sp, "z"),
             yaw_rad=_f(sp, "yaw"),
+            vn_m_s=_f(sp, "vx"),
+            ve_m_s=_f(sp, "vy"),
+            vd_m_s=_f(sp, "vz"),
         )
     else:
         ts = _pick(ds, "trajectory_setpoint")
@@ -429,6 +432,10 @@ def _flight_from_ulog(ulog: Any, path: Path, scan: tuple[int, int, int]) -> Flig
             hdop=_f(gps, "hdop"),
             speed_m_s=_f(gps, "vel_m_s"),
             utc_s=utc,
+            vn_m_s=_f(gps, "vel_n_m_s"),
+            ve_m_s=_f(gps, "vel_e_m_s"),
+            vd_m_s=_f(gps, "vel_d_m_s"),
+            course_rad=_f(gps, "cog_rad"),
         )
 
     gp = _pick(ds, "vehicle_global_position")
@@ -501,6 +508,10 @@ def _flight_from_ulog(ulog: Any, path: Path, scan: tuple[int, int, int]) -> Flig
     cc = _pick(ds, "camera_capture")
     if cc is not None:
         tu = _f(cc, "timestamp_utc")
+        cam_att: dict[str, np.ndarray] = {}
+        if "q[0]" in cc:
+            r, p_, y = quat_to_euler(_f(cc, "q[0]"), _f(cc, "q[1]"), _f(cc, "q[2]"), _f(cc, "q[3]"))
+            cam_att = {"roll_rad": r, "pitch_rad": p_, "yaw_rad": y}
         streams["triggers"] = frame(
             _t(cc),
             seq=_f(cc, "seq"),
@@ -508,6 +519,7 @@ def _flight_from_ulog(ulog: Any, path: Path, scan: tuple[int, int, int]) -> Flig
             lon_deg=_f(cc, "lon"),
             alt_m=_f(cc, "alt"),
             utc_s=np.where(tu > 0, tu * 1e-6, np.nan),
+            **cam_att,
         )
     else:
         ct = _pick(ds, "camera_trigger")
@@ -795,6 +807,9 @@ def _topics(flight: Flight) -> list[Topic]:
                     "y": col(sp, "east_m"),
                     "z": col(sp, "down_m"),
                     "yaw": col(sp, "yaw_rad"),
+                    "vx": col(sp, "vn_m_s"),
+                    "vy": col(sp, "ve_m_s"),
+                    "vz": col(sp, "vd_m_s"),
                 },
             )
         )
@@ -929,6 +944,11 @@ def _topics(flight: Flight) -> list[Topic]:
                     "hdop": col(g, "hdop"),
                     "vdop": col(g, "hdop") * 1.5,
                     "vel_m_s": col(g, "speed_m_s"),
+                    "vel_n_m_s": col(g, "vn_m_s"),
+                    "vel_e_m_s": col(g, "ve_m_s"),
+                    "vel_d_m_s": col(g, "vd_m_s"),
+                    "vel_ned_valid": 1 if "vn_m_s" in g else 0,
+                    "cog_rad": col(g, "course_rad"),
                     "fix_type": col(g, "fix_type", 0.0),
                     "satellites_used": col(g, "satellites", 0.0),
                     "heading": np.nan,
@@ -1069,10 +1089,14 @@ def _topics(flight: Flight) -> list[Topic]:
     if flight.has("triggers"):
         tr = flight.triggers
         t = tr["t_s"].to_numpy()
+
+        def trig_angle(c: str) -> np.ndarray:
+            if c in tr:
+                return col(tr, c)
+            return interp_to(t, att["t_s"].to_numpy(), col(att, c), circular=c == "yaw_rad")
+
         w, x, y, z = euler_to_quat(
-            interp_to(t, att["t_s"].to_numpy(), col(att, "roll_rad")),
-            interp_to(t, att["t_s"].to_numpy(), col(att, "pitch_rad")),
-            interp_to(t, att["t_s"].to_numpy(), col(att, "yaw_rad"), circular=True),
+            trig_angle("roll_rad"), trig_angle("pitch_rad"), trig_angle("yaw_rad")
         )
         utc = col(tr, "utc_s")
         ground = col(tr, "alt_m") - (o.alt_m if o is not None else np.nan)
