@@ -2,8 +2,8 @@
 
 Both controllers fly the same scenario with the same seeds, so each seed's disturbances and
 sensor errors are identical for both ("matched seeds"). A difference counts as a win only when
-the paired per-seed difference exceeds twice its standard error (for one seed: 5 % of the
-larger value); otherwise the row says "tie".
+the paired per-seed difference exceeds twice its standard error and 5 % of the larger mean;
+otherwise the row says "tie" (not significant) or "tie (< 5 %)" (significant but negligible).
 """
 
 from __future__ import annotations
@@ -152,22 +152,28 @@ def _f(v: Any) -> str:
     return f"{v:.2e}" if a > 0 else "0"
 
 
+#: Smallest relative difference reported as a win (smaller ones are "tie (< 5 %)").
+MIN_RELATIVE = 0.05
+
+
 def _verdict(bs: np.ndarray, pd_: np.ndarray, lower_is_better: bool = True) -> tuple[str, float, float]:
+    """'BS better' / 'PD better' when the paired difference exceeds 2 standard errors AND 5 %."""
     ok = np.isfinite(bs) & np.isfinite(pd_)
     if not ok.any():
         return "n/a", math.nan, math.nan
     d = bs[ok] - pd_[ok]
     mean = float(d.mean())
+    scale = max(abs(float(bs[ok].mean())), abs(float(pd_[ok].mean())))
     if ok.sum() > 1:
         se = float(d.std(ddof=1) / math.sqrt(ok.sum()))
-        significant = abs(mean) > 2 * se and abs(mean) > 1e-3 * max(
-            abs(float(bs[ok].mean())), abs(float(pd_[ok].mean())), 1e-12
-        )
+        significant = abs(mean) > 2 * se
     else:
         se = math.nan
-        significant = abs(mean) > 0.05 * max(abs(float(bs[ok][0])), abs(float(pd_[ok][0])))
-    if not significant:
+        significant = True
+    if not significant or scale == 0:
         return "tie", mean, se
+    if abs(mean) < MIN_RELATIVE * scale:
+        return "tie (< 5 %)", mean, se
     better_bs = (mean < 0) == lower_is_better
     ref = float(pd_[ok].mean()) if better_bs else float(bs[ok].mean())
     other = float(bs[ok].mean()) if better_bs else float(pd_[ok].mean())
@@ -269,17 +275,17 @@ def _findings(rows: list[dict[str, Any]], div: dict[str, int], runs: int) -> lis
     by = {r["index"]: r for r in rows}
     wins = [r["index"] for r in rows if r["verdict"].startswith("BS better")]
     losses = [r["index"] for r in rows if r["verdict"].startswith("PD better")]
-    ties = [r["index"] for r in rows if r["verdict"] == "tie"]
+    ties = [r["index"] for r in rows if r["verdict"].startswith("tie")]
     if wins:
         out.append("BS wins on: " + ", ".join(wins) + ".")
     if losses:
         out.append("BS does NOT win (PD better) on: " + ", ".join(losses) + ".")
     if ties:
-        out.append("No significant difference (tie within the seed-to-seed spread) on: "
+        out.append("No significant or no practical (< 5 %) difference (tie) on: "
                    + ", ".join(ties) + ".")  # fmt: skip
     true_rows = [by[k] for k in ("IAEx", "IAEy") if k in by]
     est_rows = [by[k] for k in ("IAEx (estimate)", "IAEy (estimate)") if k in by]
-    if true_rows and est_rows and any(r["verdict"] == "tie" for r in true_rows) and any(
+    if true_rows and est_rows and any(r["verdict"].startswith("tie") for r in true_rows) and any(
         r["verdict"].startswith("BS better") for r in est_rows
     ):
         out.append(
