@@ -1004,11 +1004,36 @@ def _align_auto(
     refine_errors: list[str] = []
     has_rates = flight.has("imu") or flight.has("rates") or len(flight.attitude) >= 20
     if tel is not None and len(tel.gyro) and has_rates:
+        seeded: Alignment | None = None
         try:
-            al = align_gyro(tel, flight, seed=seed, search_s=search, progress=progress)
-            return _combine(seed, al, notes)
+            seeded = align_gyro(tel, flight, seed=seed, search_s=search, progress=progress)
         except (SyncError, MissingDataError) as exc:
             refine_errors.append(f"gyro: {exc}")
+        if seeded is not None and (seed is None or seeded.confidence >= 0.5):
+            return _combine(seed, seeded, notes)
+        if seed is not None:
+            # The seed may be wrong by more than the window (camera GPS without the leap-second
+            # count, a wrong manual offset): search every lag before settling for the seed.
+            try:
+                wide = align_gyro(tel, flight, progress=progress)
+            except (SyncError, MissingDataError) as exc:
+                wide = None
+                refine_errors.append(f"gyro (all lags): {exc}")
+            if (
+                wide is not None
+                and wide.confidence >= 0.5
+                and (seeded is None or wide.confidence > seeded.confidence + 0.1)
+            ):
+                jump = wide.b - seed.b
+                return wide.with_notes(
+                    *notes,
+                    f"warning: the {seed.method} seed is off by {jump:+.3f} s"
+                    + (" (camera GPS leap seconds?)" if seed.method == "gps" else ""),
+                    "auto: gyro over all lags (the seeded search found no good peak)",
+                    method="gyro",
+                )
+        if seeded is not None:
+            return _combine(seed, seeded, notes)
     elif tel is not None and not len(tel.gyro):
         refine_errors.append("gyro: video telemetry has no GYRO")
     if has_rates and (tel is None or not len(tel.gyro)):

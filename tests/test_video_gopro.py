@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -39,7 +40,7 @@ def body_rates(t: np.ndarray) -> np.ndarray:
 
 
 def write_recording(path: Path, duration_s: float, *, fix: int = 3, chapter_s: float | None = None,
-                    codec: str = "h264") -> list[Path]:  # fmt: skip
+                    codec: str = "h264", utc_bias_s: float = 0.0) -> list[Path]:  # fmt: skip
     n = int(round(duration_s * FPS))
     with GoProWriter(path, width=128, height=96, fps=29.97, chapter_s=chapter_s, codec=codec,
                      preset="ultrafast", start_utc_s=UTC0 + B_TRUE, tz_offset_min=-300) as w:  # fmt: skip
@@ -52,7 +53,7 @@ def write_recording(path: Path, duration_s: float, *, fix: int = 3, chapter_s: f
         tg = np.arange(0.0, n / FPS, 1.0 / 18.0)
         tl = A_TRUE * tg + B_TRUE
         w.add_gps(tg, LAT0 + 5.0 * tl / 111_000, LON0, 200.0, 5.0, 5.0, fix=fix, dop=0.9,
-                  utc_s=UTC0 + tl)  # fmt: skip
+                  utc_s=UTC0 + tl + utc_bias_s)  # fmt: skip
         paths = w.close()
     return paths
 
@@ -164,6 +165,23 @@ def test_unlocked_camera_gps_refused_and_auto_falls_back(unlocked: Path) -> None
     al = align(v, fl)
     assert al.method == "gyro"
     assert any("gps unavailable" in n and "never locked" in n for n in al.notes)
+    tv = v.frame_times()
+    assert np.max(np.abs(al.to_log(tv) - (A_TRUE * tv + B_TRUE))) < 1e-3
+
+
+def test_auto_survives_a_camera_gps_clock_off_by_leap_seconds(tmp_path: Path) -> None:
+    """GPSU 18 s off (a camera without the GPS-UTC leap count): gyro over all lags wins."""
+    p = write_recording(tmp_path / "GH010003.MP4", 25.0, utc_bias_s=18.0)[0]
+    v = open_video(p)
+    fl = flight()
+    assert align(v, fl, method="gps").b == pytest.approx(B_TRUE + 18.0, abs=0.01)
+    al = align(v, fl)
+    assert al.method == "gyro"
+    warn = [n for n in al.notes if "seed is off by" in n]
+    assert warn and "leap seconds" in warn[0]
+    assert float(re.search(r"off by ([-+0-9.]+) s", warn[0]).group(1)) == pytest.approx(
+        -18.0, abs=0.01
+    )
     tv = v.frame_times()
     assert np.max(np.abs(al.to_log(tv) - (A_TRUE * tv + B_TRUE))) < 1e-3
 
