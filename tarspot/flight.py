@@ -425,5 +425,6 @@ def _nanround(x: float, nd: int = 3) -> float | None:
 
 
 def _iso_utc(unix_s: float) -> str:
-    ts = pd.Timestamp(unix_s, unit="s", tz="UTC")
+    # whole microseconds: float seconds near 1.7e9 carry ~1e-7 s of noise
+    ts = pd.Timestamp(int(round(unix_s * 1e6)), unit="us", tz="UTC")
     return ts.isoformat().replace("+00:00", "Z")
