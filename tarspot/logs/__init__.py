@@ -109,9 +109,8 @@ def detect_format(path: str | os.PathLike[str]) -> str:
         return "ulog"
     if head.startswith(MCAP_MAGIC[: min(len(head), 8)]) and len(head) >= 5:
         return "mcap"
-    if head[:3] == b"\xa3\x95\x80" or (
-        head[:2] == b"\xa3\x95" and head.count(b"\xa3\x95\x80") >= 2
-    ):
+    # a FMT record first, or (after leading junk) several FMT records early in the file
+    if head[:3] == b"\xa3\x95\x80" or head.count(b"\xa3\x95\x80") >= 3:
         return "dataflash-bin"
     if len(head) < 3 and head == b"\xa3\x95"[: len(head)]:
         return "dataflash-bin"
