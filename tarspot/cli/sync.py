@@ -129,6 +129,15 @@ def command(
             ground_alt_m=ground_alt_m,
         )
         table = frames_table(v, flight, al, times, ground_alt_m=ground_alt_m)
+        missing = [
+            name
+            for name, col in (("attitude", "roll_rad"), ("position", "north_m"))
+            if table[col].isna().all()
+        ]
+        if missing:
+            result.setdefault("warnings", []).append(
+                f"log has no {' or '.join(missing)}: those columns of {out.name} are empty"
+            )
         from tarspot.atomic import atomic_open
 
         with atomic_open(out, "w", overwrite=True) as fh:
@@ -163,6 +172,8 @@ def command(
         click.echo(f"  - {n}")
     if al.confidence < 0.5:
         click.echo("  ! low confidence: check the --plot before trusting frame positions", err=True)
+    for w in result.get("warnings", []):
+        click.echo(f"  ! {w}", err=True)
     if "frames" in result:
         click.echo(f"wrote {result['frames']} frames to {out}")
     if plot is not None:
