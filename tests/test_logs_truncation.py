@@ -126,3 +126,34 @@ def test_truncation_keeps_most_of_the_flight(
         assert got.meta.truncated
         # the prefix is most of the flight: a crash at 97 % loses at most one chunk / a few samples
         assert len(got.position) >= 0.8 * len(full.position)
+
+
+@pytest.mark.parametrize("ext", list(EXTENSIONS))
+def test_random_damage_reads_or_fails_cleanly(ext: str, originals, tmp_path_factory) -> None:
+    """Overwrite a random span with random bytes: a Flight or a one-line FormatError, nothing else."""
+    data = originals[ext][0]
+    tmp = tmp_path_factory.mktemp(f"dmg{ext[1:]}")
+
+    @settings(
+        max_examples=15,
+        deadline=None,
+        derandomize=True,
+        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    )
+    @given(
+        st.integers(0, len(data) - 1), st.integers(1, 512), st.binary(min_size=512, max_size=512)
+    )
+    def prop(at: int, n: int, junk: bytes) -> None:
+        damaged = data[:at] + junk[:n] + data[at + n :]
+        p = tmp / f"d{ext}"
+        p.write_bytes(damaged)
+        try:
+            got = read_flight(p)
+        except TarspotError as e:
+            assert isinstance(e, FormatError), type(e)
+            assert str(e) and "\n" not in str(e).strip()
+            return
+        assert got.position["t_s"].is_monotonic_increasing
+        assert len(got.position) > 0
+
+    prop()
