@@ -11,6 +11,8 @@ import av
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from tarspot.errors import FormatError, InputError
 from tarspot.video import Frame, find_chapters, open_video
@@ -270,3 +272,21 @@ def test_sample_table_times_match_the_demuxer(
     np.testing.assert_allclose(table[0], demux_t, atol=1e-9)
     np.testing.assert_array_equal(table[1], demux_key)
     np.testing.assert_allclose(v.frame_times(), pts / 1000, atol=1e-9)
+
+
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(targets=st.lists(st.floats(-0.5, 3.5, allow_nan=False), min_size=1, max_size=6))
+def test_times_always_give_the_nearest_frame(cfr: Path, targets: list[float]) -> None:
+    v = open_video(cfr)
+    ft = v.frame_times()
+    got = list(v.frames(times_s=targets))
+    times = [f.t_s for f in got]
+    assert times == sorted(set(times))
+    assert all(_level(f) == 5 * f.index and ft[f.index] == pytest.approx(f.t_s) for f in got)
+    for t in targets:
+        if not (v.start_s <= t <= v.duration_s):
+            continue
+        best = np.min(np.abs(ft - t))
+        assert min(abs(x - t) for x in times) == pytest.approx(best, abs=1e-9)
