@@ -1059,7 +1059,7 @@ def _align_auto(
 def _combine(seed: Alignment | None, refined: Alignment, notes: list[str]) -> Alignment:
     if seed is None:
         return refined.with_notes(*notes, f"auto: {refined.method} (no seed: searched every lag)")
-    diff = refined.b + (refined.a - 1.0) * 0.0 - seed.b
+    diff = refined.b - seed.b
     tol = max(3.0 * (seed.residual_s if math.isfinite(seed.residual_s) else 1.0), 1.0)
     if refined.confidence < 0.3 and seed.confidence >= 0.3:
         return seed.with_notes(
