@@ -537,7 +537,7 @@ def frame_cell_coverage(
 class SeverityClasses:
     """Dry-leaf area fraction limits for severity classes 1, 2, 3 (class 0 below the first)."""
 
-    limits: tuple[float, float, float] = (0.002, 0.01, 0.05)
+    limits: tuple[float, float, float] = (0.001, 0.01, 0.05)
 
     def classify(self, frac: np.ndarray) -> np.ndarray:
         return np.searchsorted(np.asarray(self.limits), np.asarray(frac, float), side="right")

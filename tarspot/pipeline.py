@@ -110,7 +110,7 @@ class AnalyzeOptions:
     canopy_radius_m: float = 0.4
     cell_m: float = 5.0
     grid_align: str = "north"
-    severity_limits: tuple[float, float, float] = (0.002, 0.01, 0.05)
+    severity_limits: tuple[float, float, float] = (0.001, 0.01, 0.05)
     link_max_m: float = 2.5
     min_frames_confirmed: int = 2
     reference: str | None = None
@@ -312,10 +312,13 @@ def process_frame(
     if ctx.canopy_radius_m > 0:
         gsd_half = 2.0 * max(pose.height_m, 0.1) / float(getattr(ctx.camera, "fx", 1000.0))
         r = int(np.clip(round(ctx.canopy_radius_m / gsd_half), 1, 60))
-        # plant neighbourhood = where green covers >= 35 % of the surrounding box (2r+1)²:
+        # plant neighbourhood = where green covers >= 35 % of the surrounding box (2r+1)²
         # weeds on soil and the soil strip along a field edge do not qualify, gaps between leaves do
-        density = cv2.boxFilter(green.view(np.uint8).astype(np.float32), -1, (2 * r + 1, 2 * r + 1))
-        near = density >= ctx.canopy_min_density
+        g32 = green.view(np.uint8).astype(np.float32)
+        density = cv2.boxFilter(g32, -1, (2 * r + 1, 2 * r + 1))
+        # and at 3x the scale, so the sunlit soil strip beside a field edge (half canopy) fails
+        wide = cv2.boxFilter(g32, -1, (6 * r + 1, 6 * r + 1))
+        near = np.minimum(density, wide) >= ctx.canopy_min_density
         # Paper thresholds also match bare soil and residue: keep dry pixels in or beside plants.
         near_full = cv2.resize(near.view(np.uint8), (w_full, h_full), interpolation=cv2.INTER_NEAREST)
         bits = bits & (near_full * np.uint8(0xFF))

@@ -68,7 +68,7 @@ def _float_list(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--cell", "cell_m", type=float, default=5.0, show_default=True, help="Severity grid cell (m).")
 @click.option("--grid-align", default="north", show_default=True, help="Grid orientation: north, track or degrees.")
 @click.option("--severity", "severity_limits", callback=_float_list,
-              help="Dry-area fractions for classes 1,2,3 [default 0.002,0.01,0.05].")
+              help="Dry-area fractions for classes 1,2,3 [default 0.001,0.01,0.05].")
 @click.option("--link-max", "link_max_m", type=float, default=2.5, show_default=True,
               help="Never merge detections further apart than this into one suspect (m).")
 @click.option("--reference", help="Tracking reference: circle:r=5,period=360,z=2.3 or a CSV [default: setpoints].")
