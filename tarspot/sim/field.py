@@ -913,7 +913,7 @@ class Field:
             self._noise_tables[salt] = table
         iy = (int(math.floor(n0 / texel + 0.5)) + np.arange(ny)) % _NOISE_N
         ix = (int(math.floor(e0 / texel + 0.5)) + np.arange(nx)) % _NOISE_N
-        out: NDArray[np.float64] = table[np.ix_(iy, ix)]
+        out: NDArray[Any] = table[np.ix_(iy, ix)]
         return out
 
     def _colour_canopy(

@@ -25,7 +25,9 @@ import logging
 import math
 import os
 import time
+from collections import deque
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -790,23 +792,23 @@ def render_survey(
                 tel["dop"],
                 utc_s=tel["utc"],
             )
-        for k in range(n_frames):
-            img, info = renderer.render(float(t_sim[k]), t_video=float(t_video[k]))
-            writer.add_frame(img, shutter_s=shutter_s)
-            pose = renderer.pose(float(t_sim[k]))
-            frames_rows.append(
-                {
-                    "index": k,
-                    "t_video_s": float(t_video[k]),
-                    "t_sim_s": float(t_sim[k]),
-                    **{key: float(v) for key, v in pose.items()},
-                    "agl_m": info["agl_m"],
-                    "blur_px": info["blur_px"],
-                    "over_field": info["over_field"],
-                }
-            )
-            if progress is not None:
-                progress(k + 1, n_frames, "frames")
+        # encode in a worker thread (PyAV releases the GIL) while the next frame renders;
+        # one worker keeps the frame order, a short queue bounds memory
+        pending: deque[Future[int]] = deque()
+        encoder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tarspot-encode")
+        try:
+            for k in range(n_frames):
+                img, info = renderer.render(float(t_sim[k]), t_video=float(t_video[k]))
+                pending.append(encoder.submit(writer.add_frame, img, shutter_s=shutter_s))
+                while len(pending) > 2:
+                    pending.popleft().result()
+                frames_rows.append(_frame_row(renderer, k, t_video, t_sim, info))
+                if progress is not None:
+                    progress(k + 1, n_frames, "frames")
+            while pending:
+                pending.popleft().result()
+        finally:
+            encoder.shutdown(wait=True, cancel_futures=True)
     paths = tuple(writer.close())
     frames = pd.DataFrame(frames_rows)
     frames["yaw_rad"] = (frames["yaw_rad"] + math.pi) % (2 * math.pi) - math.pi
@@ -863,6 +865,25 @@ def render_survey(
         warnings=tuple(warnings),
         frames=frames,
     )
+
+
+def _frame_row(
+    renderer: SurveyRenderer,
+    k: int,
+    t_video: NDArray[np.float64],
+    t_sim: NDArray[np.float64],
+    info: dict[str, float],
+) -> dict[str, float]:
+    pose = renderer.pose(float(t_sim[k]))
+    return {
+        "index": k,
+        "t_video_s": float(t_video[k]),
+        "t_sim_s": float(t_sim[k]),
+        **{key: float(v) for key, v in pose.items()},
+        "agl_m": info["agl_m"],
+        "blur_px": info["blur_px"],
+        "over_field": info["over_field"],
+    }
 
 
 def _wh(resolution: str | tuple[int, int]) -> tuple[int, int]:
