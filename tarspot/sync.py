@@ -1405,7 +1405,7 @@ def _panel(
 def sync_plot(alignment: Alignment, *, width: int = 1200, height: int = 900) -> np.ndarray:
     """An RGB image (H, W, 3) uint8 showing the search curve and the aligned signals.
 
-    Top: the coarse search score against the lag (full range, and +-1 s around the peak).
+    Top: the coarse search score against the lag (full range, and +-0.25 s around the peak).
     Bottom: per axis, the log signal (blue) and the video signal mapped to the log clock
     (orange) over the 10 s of strongest motion. Lines that lie on top of each other mean the
     sync is right.
@@ -1426,8 +1426,8 @@ def sync_plot(alignment: Alignment, *, width: int = 1200, height: int = 900) -> 
     peak = d.peak_lag_s
     _panel(img, (lm, top, pw, ph), [(d.lags_s, d.score, blue)], title=d.score_label + " vs lag",
            xlabel="lag t_log - t_video (s)", vline=peak)  # fmt: skip
-    zoom = (peak - 1.0, peak + 1.0) if np.isfinite(peak) else None
-    _panel(img, (lm + pw + 60, top, pw, ph), [(d.lags_s, d.score, blue)], title="around the peak",
+    zoom = (peak - 0.25, peak + 0.25) if np.isfinite(peak) else None
+    _panel(img, (lm + pw + 60, top, pw, ph), [(d.lags_s, d.score, blue)], title="around the peak (+-0.25 s)",
            xlabel="lag (s)", vline=peak, xlim=zoom)  # fmt: skip
     n_ax = d.log_signal.shape[1] if d.log_signal.ndim == 2 and d.log_signal.size else 1
     y = top + ph + gap
