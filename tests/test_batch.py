@@ -28,8 +28,8 @@ def flights(tmp_path_factory) -> dict[str, Any]:
     root = tmp_path_factory.mktemp("batch_flights")
     (root / "s1").mkdir()
     (root / "s2").mkdir()
-    s1 = build_survey(root / "s1", duration_s=16.0, seed=3)
-    s2 = build_survey(root / "s2", duration_s=16.0, seed=5)
+    s1 = build_survey(root / "s1", duration_s=12.0, seed=3)
+    s2 = build_survey(root / "s2", duration_s=12.0, seed=5)
     (root / "broken.bin").write_bytes(b"\x00\x01 definitely not a flight log")
     (root / "season.csv").write_text(
         "id,video,log,field,date,sync,time_offset_s\n"

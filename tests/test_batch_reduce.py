@@ -292,3 +292,22 @@ def test_manifest_and_merge_do_not_import_dask(tmp_path: Path) -> None:
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout + r.stderr
+
+
+def crashing_task(spec: Any, flight_dir: str, **kw: Any) -> Any:
+    """A task that raises instead of returning an error value (what a KilledWorker looks like)."""
+    if spec.flight_id == "fc":
+        raise RuntimeError("worker exploded")
+    return FLIGHT_FN(spec, flight_dir, **kw)
+
+
+def test_a_crashed_task_is_reported_and_its_field_still_merged(client: Any, tmp_path: Path) -> None:
+    from tarspot.batch.engine import run_batch
+
+    man = read_manifest(_write_flights(tmp_path), options_cls=FakeOptions)
+    res = run_batch(man, tmp_path / "out", client=client, flight_fn=crashing_task)
+    assert [o.status for o in res.flights] == ["done", "done", "failed"]
+    assert res.flights[2].error == "task failed on the cluster: RuntimeError: worker exploded"
+    assert {f.field: f.status for f in res.fields} == {"north": "done", "south": "done"}
+    season = pd.read_csv(tmp_path / "out" / "season.csv")
+    assert season.set_index("field").loc["south", "failed_flights"] == 1

@@ -294,7 +294,19 @@ def run_batch(
         field_outcomes = []
         for name, fut in field_futures.items():
             try:
-                field_outcomes.append(fut.result())
+                try:
+                    field_outcomes.append(fut.result())
+                    continue
+                except Exception:
+                    # A flight task that crashed (not a flight error, which is a value) takes its
+                    # field's reduce down with it: merge again from the outcomes as values.
+                    deps = [outcomes[s.flight_id] for s in fields[name]]
+                    fut = client.submit(
+                        _reduce_task, name, deps,
+                        str(out / "fields" / field_dir_name(name)), force=overwrite,
+                        key="tarspot-field-" + field_dir_name(name) + "-" + token + "-again",
+                        pure=False)
+                    field_outcomes.append(fut.result())
             except Exception as e:
                 field_outcomes.append(FieldOutcome(
                     field=name, status="failed", out_dir=str(out / "fields" / field_dir_name(name)),

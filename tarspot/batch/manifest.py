@@ -126,8 +126,17 @@ class FlightSpec:
             except OSError:
                 return [str(p), None, None]
 
+        videos = list(self.videos)
+        if len(videos) == 1:
+            # analyze joins the GoPro chapters beside a first chapter: they are inputs too
+            try:
+                from tarspot.video.reader import find_chapters
+
+                videos = find_chapters(videos[0])
+            except Exception:  # video package unusable here: the one path still counts
+                pass
         doc = {
-            "videos": [stat(p) for p in self.videos],
+            "videos": [stat(p) for p in videos],
             "log": stat(self.log),
             "options": [[k, _canonical(v)] for k, v in self.options],
             "version": __version__,

@@ -17,6 +17,7 @@ azimuth) this is exact, otherwise the error is bounded by a sub-cell (1.25 m for
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -36,6 +37,8 @@ FIELD_SUSPECT_COLUMNS: tuple[str, ...] = (
     "n_flights",
     "flights",
     "best_flight",
+    "first_seen_utc",
+    "last_seen_utc",
 )
 """Field suspects: :data:`tarspot.detect.SUSPECT_COLUMNS` (without the per-log times, which have no
 common clock across flights; ``best_frame`` is the frame number *within* ``best_flight``), plus
@@ -78,6 +81,15 @@ class FlightLayers:
     cells: pd.DataFrame
     cell_m: float = float("nan")
     azimuth_rad: float = float("nan")
+    looks: pd.DataFrame | None = None
+    cluster: detect.ClusterOptions | None = None
+
+
+LOOK_COLUMNS: tuple[str, ...] = ("frame_index", "ring_lat", "ring_lon", "nadir_lat_deg",
+                                 "nadir_lon_deg", "max_range_m")
+"""A flight's looks (one per analysed frame with a footprint): ``ring_lat``/``ring_lon`` tuples of
+the footprint outline, the nadir point, and the off-nadir range limit (m), as analyze uses them to
+count how often a suspect could have been seen."""
 
 
 @dataclass(frozen=True)
@@ -147,6 +159,46 @@ def _to_field(lat: np.ndarray, lon: np.ndarray, origin: Origin) -> tuple[np.ndar
     return np.asarray(n, float), np.asarray(e, float)
 
 
+#: Flights without UTC get their own far-apart clock, so no pair across flights looks simultaneous.
+_NO_UTC_BASE_S = 1e12
+_NO_UTC_STRIDE_S = 1e8
+
+
+def _abs_times(d: pd.DataFrame, k: int) -> tuple[np.ndarray, bool]:
+    """Detection times on one clock for all flights: UTC seconds when the log has UTC."""
+    if "utc" in d:
+        t = pd.to_datetime(d["utc"], utc=True, errors="coerce", format="ISO8601")
+        secs = (t - pd.Timestamp("1970-01-01", tz="UTC")).dt.total_seconds().to_numpy(float)
+        if len(secs) and np.isfinite(secs).all():
+            return secs, True
+    return _NO_UTC_BASE_S + k * _NO_UTC_STRIDE_S + d["t_log_s"].to_numpy(float), False
+
+
+def field_cluster_options(layers: Sequence[FlightLayers]) -> detect.ClusterOptions:
+    """The flights' own clustering rules (the first flight's; GNSS σ the largest of them)."""
+    opts = [lay.cluster for lay in layers if lay.cluster is not None]
+    if not opts:
+        return detect.ClusterOptions()
+    return dataclasses.replace(opts[0], gps_sigma_m=max(o.gps_sigma_m for o in opts))
+
+
+def _field_looks(layers: Sequence[FlightLayers], frame: FieldFrame) -> list[detect.Look]:
+    out = []
+    for k, lay in enumerate(layers):
+        lk = lay.looks
+        if lk is None or len(lk) == 0:
+            continue
+        for rec in lk.to_dict("records"):
+            n, e = _to_field(np.asarray(rec["ring_lat"], float), np.asarray(rec["ring_lon"], float),
+                             frame.origin)
+            nn, ne = _to_field(np.array([rec["nadir_lat_deg"]]), np.array([rec["nadir_lon_deg"]]),
+                               frame.origin)
+            out.append(detect.Look(k * FRAME_STRIDE + int(rec["frame_index"]),
+                                   np.column_stack([n, e]), (float(nn[0]), float(ne[0])),
+                                   float(rec["max_range_m"])))
+    return out
+
+
 def merge_suspects(
     layers: Sequence[FlightLayers],
     frame: FieldFrame,
@@ -156,11 +208,14 @@ def merge_suspects(
     """De-duplicate the detections of all flights into field suspects (:data:`FIELD_SUSPECT_COLUMNS`).
 
     The detections of every flight are moved into the field frame by their lat/lon and clustered
-    together with :func:`tarspot.detect.aggregate` (links respect each detection's ``sigma_m``), so
-    a plant seen by two flights is one suspect with ``n_flights = 2``.
+    together with :func:`tarspot.detect.aggregate`, with the flights' looks, so a plant seen by
+    two flights is one suspect with ``n_flights = 2`` and its hit fraction counts both flights'
+    looks. Times go on one clock (UTC) so the shared-GNSS-bias rule applies within a pass and not
+    between flights an hour (or a week) apart.
     """
-    options = options or detect.ClusterOptions()
+    options = options or field_cluster_options(layers)
     parts = []
+    all_utc = True
     for k, lay in enumerate(layers):
         d = lay.detections
         if len(d) == 0:
@@ -173,17 +228,20 @@ def merge_suspects(
         for col, default in (("t_log_s", np.nan), ("sharpness", 1.0), ("off_nadir_rad", 0.0)):
             if col not in d:
                 d[col] = default
+        d["t_log_s"], has_utc = _abs_times(d, k)
+        all_utc &= has_utc
         parts.append(d)
     if not parts:
         return pd.DataFrame({c: pd.Series(dtype=np.float64) for c in FIELD_SUSPECT_COLUMNS})
     det = pd.concat(parts, ignore_index=True)
     det = det[np.isfinite(det["north_m"]) & np.isfinite(det["east_m"])].reset_index(drop=True)
-    sus = detect.aggregate(det, origin=frame.origin, options=options)
+    looks = _field_looks(layers, frame)
+    sus = detect.aggregate(det, origin=frame.origin, options=options, looks=looks or None)
     # Which flights saw each suspect: the same uncertainty-aware graph aggregate() clusters on,
     # matched to the suspects by their (identical) inverse-variance weighted centres.
     sig = np.maximum(det["sigma_m"].to_numpy(float), 1e-3)
     lab = detect.cluster_labels(det["north_m"].to_numpy(float), det["east_m"].to_numpy(float),
-                                sig, options)
+                                sig, options, det["t_log_s"].to_numpy(float))
     w = 1.0 / sig**2
     g = pd.DataFrame({"lab": lab, "w": w, "wn": w * det["north_m"], "we": w * det["east_m"],
                       "flight": det["_flight"]}).groupby("lab")
@@ -200,7 +258,17 @@ def merge_suspects(
     bf = sus["best_frame"].to_numpy(np.int64)
     sus["best_flight"] = [ids[int(k)] for k in bf // FRAME_STRIDE]
     sus["best_frame"] = bf % FRAME_STRIDE
+    for col, src in (("first_seen_utc", "first_t_log_s"), ("last_seen_utc", "last_t_log_s")):
+        t = sus[src].to_numpy(float)
+        sus[col] = ([_iso(x) for x in t] if all_utc else [""] * len(sus))
     return sus[list(FIELD_SUSPECT_COLUMNS)].reset_index(drop=True)
+
+
+def _iso(t: float) -> str:
+    if not math.isfinite(t):
+        return ""
+    ts = pd.Timestamp(t, unit="s", tz="UTC")
+    return ts.strftime("%Y-%m-%dT%H:%M:%S.") + f"{ts.microsecond // 1000:03d}Z"
 
 
 def _subsample(corners_n: np.ndarray, corners_e: np.ndarray, sub: int) -> tuple[np.ndarray, np.ndarray]:

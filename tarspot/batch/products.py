@@ -141,13 +141,65 @@ def _measure_grid(cells: pd.DataFrame) -> tuple[float, float]:
     return cell_m, az
 
 
+def read_looks(flight_dir: Path, options: dict[str, Any]) -> pd.DataFrame:
+    """The looks of a flight (:data:`tarspot.batch.merge.LOOK_COLUMNS`) from its
+    ``footprints.geojson`` and ``frames.csv``: footprint outline, nadir point, off-nadir range."""
+    from tarspot.batch.merge import LOOK_COLUMNS
+
+    empty = pd.DataFrame({c: pd.Series(dtype=object) for c in LOOK_COLUMNS})
+    doc = _read_json(flight_dir / "footprints.geojson")
+    frames_path = flight_dir / "frames.csv"
+    if not isinstance(doc, dict) or not frames_path.is_file() or frames_path.stat().st_size == 0:
+        return empty
+    try:
+        frames = pd.read_csv(frames_path, usecols=["frame_index", "lat_deg", "lon_deg", "agl_m"])
+    except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
+        return empty
+    by_frame = frames.drop_duplicates("frame_index").set_index("frame_index")
+    canopy = float(options.get("canopy_height_m") or 0.0)
+    tan_max = math.tan(math.radians(float(options.get("max_off_nadir_deg") or 60.0)))
+    rows = []
+    for f in doc.get("features") or []:
+        geom = (f or {}).get("geometry") or {}
+        fi = ((f or {}).get("properties") or {}).get("frame_index")
+        if geom.get("type") != "Polygon" or fi is None or int(fi) not in by_frame.index:
+            continue
+        ring = geom["coordinates"][0][:-1]
+        fr = by_frame.loc[int(fi)]
+        h = float(fr["agl_m"]) - canopy
+        if len(ring) < 3 or not math.isfinite(h):
+            continue
+        rows.append({"frame_index": int(fi), "ring_lat": tuple(float(p[1]) for p in ring),
+                     "ring_lon": tuple(float(p[0]) for p in ring),
+                     "nadir_lat_deg": float(fr["lat_deg"]), "nadir_lon_deg": float(fr["lon_deg"]),
+                     "max_range_m": h * tan_max})
+    return pd.DataFrame(rows, columns=list(LOOK_COLUMNS)) if rows else empty
+
+
+def cluster_options(options: dict[str, Any]) -> Any:
+    """The :class:`tarspot.detect.ClusterOptions` a flight was aggregated with (from its options)."""
+    from tarspot import detect
+
+    kw: dict[str, Any] = {}
+    if isinstance(options.get("link_max_m"), (int, float)):
+        kw["max_link_m"] = float(options["link_max_m"])
+    if isinstance(options.get("min_frames_confirmed"), int):
+        kw["min_frames"] = int(options["min_frames_confirmed"])
+    if isinstance(options.get("gps_sigma_m"), (int, float)):
+        kw["gps_sigma_m"] = float(options["gps_sigma_m"])
+    return detect.ClusterOptions(**kw)
+
+
 def load_layers(flight_id: str, flight_dir: str | os.PathLike[str]) -> FlightLayers:
     """The :class:`FlightLayers` of an analyzed flight folder."""
     d = Path(flight_dir)
     det = read_detections(d / "detections.csv")
     cells, cell_m, az = read_grid_cells(d / "grid.geojson")
+    q = read_quality(d)
+    raw = q.get("options")
+    opts: dict[str, Any] = raw if isinstance(raw, dict) else {}
     return FlightLayers(flight_id=flight_id, detections=det, cells=cells, cell_m=cell_m,
-                        azimuth_rad=az)
+                        azimuth_rad=az, looks=read_looks(d, opts), cluster=cluster_options(opts))
 
 
 def read_quality(flight_dir: str | os.PathLike[str]) -> dict[str, Any]:

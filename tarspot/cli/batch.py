@@ -9,7 +9,7 @@ from typing import Any
 
 import click
 
-from tarspot.cli.common import echo_json, format_table, json_option, overwrite_option
+from tarspot.cli.common import echo_json, format_table, json_option
 from tarspot.errors import InputError
 
 EPILOG = """\b
@@ -121,7 +121,9 @@ class _StatusLine:
 @click.option("--option", "options", multiple=True, metavar="KEY=VALUE",
               help="Analyze option for every flight (manifest values win), e.g. --option space=hsv.")
 @click.option("--no-dashboard", is_flag=True, help="Do not serve the Dask dashboard locally.")
-@overwrite_option
+@click.option("--overwrite", is_flag=True,
+              help="Recompute every flight even when its outputs are complete (and allow a "
+                   "non-batch --out folder).")
 @json_option
 def command(manifest: Path, out_dir: Path | None, workers: int | None, scheduler: str | None,
             split_s: str | None, options: tuple[str, ...], no_dashboard: bool,
