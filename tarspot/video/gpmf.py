@@ -70,7 +70,6 @@ _DTYPES: dict[str, str] = {
     "s": ">i2",
     "S": ">u2",
 }
-_STRING_TYPES = {"c", "U", "F", "G"}
 _SIZES = {"b": 1, "B": 1, "c": 1, "d": 8, "f": 4, "F": 4, "G": 16, "j": 8, "J": 8}
 _SIZES.update({"l": 4, "L": 4, "q": 4, "Q": 8, "s": 2, "S": 2, "U": 16})
 
