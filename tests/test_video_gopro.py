@@ -129,6 +129,9 @@ def test_chapters_joined_without_gap(rec: Path) -> None:
     assert np.max(np.diff(t)) < 1.5 / GYRO_HZ
     frames = list(v.frames(times_s=[c1.offset_s - 0.02, c1.offset_s + 0.01]))
     assert [f.index for f in frames] == [c1.first_index - 1, c1.first_index]
+    # a time at the end of chapter 1 whose nearest frame is chapter 2's first
+    nxt = list(v.frames(times_s=[c1.offset_s - 0.005]))
+    assert [f.index for f in nxt] == [c1.first_index]
 
 
 def test_describe_video(rec: Path) -> None:
