@@ -355,6 +355,10 @@ class Flight:
             "truncated": self.meta.truncated,
             "dropped": dict(self.meta.dropped),
             "warnings": list(self.meta.warnings),
+            # which log messages / topics each stream came from (readers fill it)
+            "sources": dict(self.meta.extra.get("sources", {}))
+            if isinstance(self.meta.extra, dict)
+            else {},
         }
 
 

@@ -779,7 +779,13 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
         "message_counts": {k: int(v) for k, v in sorted(tabs.counts.items())},
         "messages": messages[:100],
         "modes": modes,
-        "sources": src,
+        "sources": {
+            **_default_sources(streams, tabs),
+            **src,
+            **(
+                {"velocity": src["position"]} if "velocity" in streams and "position" in src else {}
+            ),
+        },
     }
     meta = FlightMeta(
         format=tabs.format_name,
@@ -822,6 +828,17 @@ def _num(arr: np.ndarray | None, i: int) -> float | None:
     except (TypeError, ValueError):
         return None
     return v if np.isfinite(v) else None
+
+
+def _default_sources(streams: dict[str, pd.DataFrame], tabs: _Tables) -> dict[str, str]:
+    names = tabs.names()
+    pick = {
+        "imu": next((n for n in ("IMU", "GYR") if n in names), None),
+        "gps": "GPS" if "GPS" in names else None,
+        "global_position": "POS" if "POS" in names else None,
+        "actuators": "RCOU" if "RCOU" in names else None,
+    }
+    return {k: v for k, v in pick.items() if v and k in streams}
 
 
 def _params(tabs: _Tables) -> dict[str, float]:

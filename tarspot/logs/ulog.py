@@ -563,6 +563,7 @@ def _flight_from_ulog(ulog: Any, path: Path, scan: tuple[int, int, int]) -> Flig
         "ver_hw": hw,
         "ver_sw": str(info.get("ver_sw", "")),
         "gps_topic": gps_topic if gps is not None else None,
+        "sources": _sources(ds, streams),
         "dropouts": len(ulog.dropouts),
         "logged_messages": [m.message for m in ulog.logged_messages[:100]],
     }
@@ -580,6 +581,33 @@ def _flight_from_ulog(ulog: Any, path: Path, scan: tuple[int, int, int]) -> Flig
         extra=extra,
     )
     return finish_flight(streams, origin=origin, meta=meta, controls_unit=controls_unit, path=path)
+
+
+#: stream -> topics in the order the reader tries them
+_SOURCE_ORDER = {
+    "position": ("vehicle_local_position",),
+    "velocity": ("vehicle_local_position",),
+    "setpoints": ("vehicle_local_position_setpoint", "trajectory_setpoint"),
+    "attitude": ("vehicle_attitude",),
+    "rates": ("vehicle_angular_velocity", "vehicle_attitude", "sensor_combined", "sensor_gyro"),
+    "imu": ("sensor_combined", "sensor_gyro"),
+    "gps": ("vehicle_gps_position", "sensor_gps"),
+    "global_position": ("vehicle_global_position",),
+    "controls": ("vehicle_torque_setpoint", "actuator_controls_0"),
+    "actuators": ("actuator_motors", "actuator_outputs"),
+    "triggers": ("camera_capture", "camera_trigger"),
+}
+
+
+def _sources(ds: dict[str, list[Any]], streams: dict[str, pd.DataFrame]) -> dict[str, str]:
+    out = {}
+    for name in streams:
+        topic = next((t for t in _SOURCE_ORDER.get(name, ()) if _pick(ds, t) is not None), None)
+        if topic:
+            out[name] = topic + (
+                " + vehicle_thrust_setpoint" if topic == "vehicle_torque_setpoint" else ""
+            )
+    return out
 
 
 def _release_str(v: Any) -> str:
