@@ -82,6 +82,9 @@ def command(
     from tarspot.sync import align, select_frames
     from tarspot.video import open_video
 
+    for p in (video, log):
+        if not p.exists():
+            raise InputError(f"{p}: no such file")
     if sum(x is not None for x in (every_s, distance_m, overlap)) > 1:
         raise InputError("give only one of --every, --distance, --overlap")
     if method == "manual" and time_offset_s is None:
