@@ -268,3 +268,34 @@ def test_global_position_consistent_with_the_world_in_both_projections() -> None
         assert np.abs(n - t.north_m.to_numpy()).max() < 0.005
         assert np.abs(e - t.east_m.to_numpy()).max() < 0.005
         assert np.hypot(t.north_m, t.east_m).max() > 40
+
+
+def test_user_controller_protocol_runs_the_same_loop() -> None:
+    """A Python controller goes through the same sensors/estimator/plant: wrapping the
+    built-in PD gives the compiled run's results exactly."""
+    from tarspot.sim.control import Controller, ControllerConfig, build_controller
+
+    sc = short("gps", 12.0, controller={"kind": "pd"})
+
+    class Wrapped:
+        name = "wrapped PD"
+
+        def __init__(self) -> None:
+            self.inner = build_controller(ControllerConfig(kind="pd"), sc.vehicle)
+
+        def reset(self) -> None:
+            self.inner.reset()
+
+        def compute(self, t_s, est, ref, period_s):
+            return self.inner.compute(t_s, est, ref, period_s)
+
+        def describe(self):
+            return {"name": self.name}
+
+    mine = Wrapped()
+    assert isinstance(mine, Controller)
+    a = simulate(sc)
+    b = simulate(sc, controller=mine)
+    cols = ["north_m", "east_m", "down_m", "roll_rad", "est_north_m", "u_s_n", "tau_phi_nm"]
+    np.testing.assert_allclose(a.truth[cols].to_numpy(), b.truth[cols].to_numpy(), atol=1e-9)
+    assert b.controller["name"] == "wrapped PD"
