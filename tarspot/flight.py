@@ -310,9 +310,9 @@ class Flight:
                 "fixes": int(len(gps)),
                 "fix3d_fraction": round(float(np.mean(good)), 4),
                 "time_locked_fraction": round(float(np.mean(np.isfinite(utc))), 4),
-                "hdop_median": _nanround(np.nanmedian(gps["hdop"].to_numpy(np.float64))),
+                "hdop_median": _nanround(_nanmedian(gps["hdop"].to_numpy(np.float64))),
                 "satellites_median": _nanround(
-                    np.nanmedian(gps["satellites"].to_numpy(np.float64))
+                    _nanmedian(gps["satellites"].to_numpy(np.float64))
                 ),
             }
         extent = None
@@ -422,6 +422,12 @@ def _interp(t: np.ndarray, ts: np.ndarray, v: np.ndarray, col: str) -> np.ndarra
         r = np.interp(t, ts, u)
         return (r + np.pi) % (2 * np.pi) - np.pi
     return np.interp(t, ts, v)
+
+
+def _nanmedian(a: np.ndarray) -> float:
+    """Median of the finite values; NaN (and no RuntimeWarning) when there are none."""
+    a = a[np.isfinite(a)]
+    return float(np.median(a)) if len(a) else float("nan")
 
 
 def _nanround(x: float, nd: int = 3) -> float | None:

@@ -596,3 +596,20 @@ def test_simulator_style_flight_round_trips(ext: str, tmp_path: Path) -> None:
     np.testing.assert_allclose(got.triggers["pitch_rad"], -0.02, atol=2e-4)
     if ext in (".bin", ".log", ".csv", ".mcap"):
         np.testing.assert_allclose(got.triggers["rel_alt_m"], 12.0, atol=0.006)
+
+
+def test_foxglove_mcap_on_wall_clock_is_utc(flights: dict[str, Flight], tmp_path: Path) -> None:
+    """A recorder that stamps log_time and LocationFix.timestamp with Unix time: the log clock is UTC."""
+    from tarspot.logs.mcaplog import write_mcap
+
+    src = flights["px4"]
+    shift = 1_752_000_000.0
+    moved = {
+        n: src.stream(n).assign(t_s=src.stream(n)["t_s"] + shift)
+        for n in ("position", "attitude", "gps")
+    }
+    wall = Flight.build(**moved, meta=src.meta)
+    got = read_flight(write_mcap(wall, tmp_path / "wall.mcap", tarspot_channels=False))
+    assert got.utc_offset_s == pytest.approx(0.0, abs=1e-6)
+    assert got.summary()["start_utc"] == "2025-07-08T18:40:01Z"
+    assert got.origin is None  # foxglove topics carry no EKF origin; the metadata had none

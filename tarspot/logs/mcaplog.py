@@ -658,16 +658,19 @@ def _assemble(
             lon = np.array([_g(o, "longitude") for o in objs])
             alt = np.array([_g(o, "altitude") for o in objs])
             if target == "gps":
+                # the message timestamp is UTC when a recorder stamped it with wall-clock time
+                stamp = np.array([_stamp_s(o.get("timestamp")) for o in objs])
+                ok = np.isfinite(lat) & np.isfinite(lon)
                 streams["gps"] = frame(
                     ts,
                     lat_deg=lat,
                     lon_deg=lon,
                     alt_m=alt,
-                    fix_type=3.0,
+                    fix_type=np.where(ok, 3.0, 0.0),
                     satellites=np.nan,
                     hdop=np.nan,
                     speed_m_s=np.nan,
-                    utc_s=np.nan,
+                    utc_s=np.where(ok & (stamp > 946_684_800.0), stamp, np.nan),
                 )
             else:
                 streams["global_position"] = frame(
