@@ -315,10 +315,13 @@ def process_frame(
         # plant neighbourhood = where green covers >= 35 % of the surrounding box (2r+1)²
         # weeds on soil and the soil strip along a field edge do not qualify, gaps between leaves do
         g32 = green.view(np.uint8).astype(np.float32)
-        density = cv2.boxFilter(g32, -1, (2 * r + 1, 2 * r + 1))
-        # and at 3x the scale, so the sunlit soil strip beside a field edge (half canopy) fails
-        wide = cv2.boxFilter(g32, -1, (6 * r + 1, 6 * r + 1))
-        near = np.minimum(density, wide) >= ctx.canopy_min_density
+        near = cv2.boxFilter(g32, -1, (2 * r + 1, 2 * r + 1)) >= ctx.canopy_min_density
+        # ... and green in each of the four quadrants of a 3x wider box, so the (sunlit, dry-
+        # coloured) soil strip along a field edge, which has canopy on one side only, fails
+        q = 3 * r + 1
+        for ax, ay in ((0, 0), (q - 1, 0), (0, q - 1), (q - 1, q - 1)):
+            quad = cv2.boxFilter(g32, -1, (q, q), anchor=(ax, ay), borderType=cv2.BORDER_REPLICATE)
+            near &= quad >= ctx.canopy_min_density
         # Paper thresholds also match bare soil and residue: keep dry pixels in or beside plants.
         near_full = cv2.resize(near.view(np.uint8), (w_full, h_full), interpolation=cv2.INTER_NEAREST)
         bits = bits & (near_full * np.uint8(0xFF))
