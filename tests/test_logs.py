@@ -613,3 +613,16 @@ def test_foxglove_mcap_on_wall_clock_is_utc(flights: dict[str, Flight], tmp_path
     assert got.utc_offset_s == pytest.approx(0.0, abs=1e-6)
     assert got.summary()["start_utc"] == "2025-07-08T18:40:01Z"
     assert got.origin is None  # foxglove topics carry no EKF origin; the metadata had none
+
+
+def test_text_log_with_crlf_and_banner(written: dict[str, Path], tmp_path: Path) -> None:
+    """Windows line ends and a banner before the first FMT (old logs) read the same."""
+    text = written[".log"].read_bytes()
+    p = tmp_path / "dos.log"
+    p.write_bytes(b"Ardupilot log download\r\nInit done\r\n" + text.replace(b"\n", b"\r\n"))
+    a, b = read_flight(written[".log"]), read_flight(p)
+    assert b.meta.format == "dataflash-text" and not b.meta.truncated
+    for name in ("position", "gps", "setpoints", "triggers", "actuators"):
+        np.testing.assert_array_equal(a.stream(name).to_numpy(), b.stream(name).to_numpy())
+    assert b.meta.extra["params"] == a.meta.extra["params"]
+    assert b.meta.firmware == a.meta.firmware
