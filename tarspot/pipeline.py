@@ -441,7 +441,7 @@ def _candidate_times(video: Any, flight: Any, alignment: Any, camera: Any, opts:
                           ground_alt_m=opts.ground_alt_m),
             float,
         )
-    if opts.keyframes_only:
+    if _use_keyframes(video, opts):
         kt = np.asarray(video.keyframe_times(), float)
         if len(kt):
             idx = np.clip(np.searchsorted(kt, t), 0, len(kt) - 1)
@@ -452,6 +452,14 @@ def _candidate_times(video: Any, flight: Any, alignment: Any, camera: Any, opts:
         a, b = opts.time_range_s
         t = t[(t >= a) & (t <= b)]
     return np.unique(t[np.isfinite(t)])
+
+
+def _use_keyframes(video: Any, opts: AnalyzeOptions) -> bool:
+    """Keyframe-only decoding: as asked, or automatically when sampling is at least one GOP."""
+    if opts.keyframes_only is not None:
+        return bool(opts.keyframes_only)
+    gop = getattr(video, "keyframe_interval_s", None)
+    return bool(opts.every_s is not None and gop and opts.every_s >= gop)
 
 
 def _decode_worker(
@@ -610,8 +618,9 @@ def analyze(
     q: queue.Queue[Any] = queue.Queue(maxsize=4)
     stop = threading.Event()
     todo = cand[start_pos:]
+    keyframes = _use_keyframes(video, opts)
     worker = threading.Thread(
-        target=_decode_worker, args=(video, todo, opts.keyframes_only, q, stop), daemon=True
+        target=_decode_worker, args=(video, todo, keyframes, q, stop), daemon=True
     )
     pose_by_t = poses.assign(_t=cand)
     pose_idx = {float(t): i for i, t in enumerate(cand)}
@@ -650,7 +659,10 @@ def analyze(
         bin_state.update(key=None, best=None, rows=[])
 
     interrupted = True
-    worker.start()
+    if opts.workers >= 2:
+        worker.start()
+    else:  # one core: decode lazily in this thread
+        q = _InlineQueue(video, todo, keyframes)  # type: ignore[assignment]
     try:
         pos = start_pos
         while True:
@@ -729,6 +741,26 @@ def analyze(
     )
     ckpt.remove()
     return result
+
+
+class _InlineQueue:
+    """Same ``get()`` protocol as the decode thread's queue, decoding on demand (workers=1)."""
+
+    def __init__(self, video: Any, times: np.ndarray, keyframes_only: bool) -> None:
+        from tarspot.color.blur import variance_of_laplacian
+
+        self._vl = variance_of_laplacian
+        self._it = iter(video.frames(times_s=times, keyframes_only=keyframes_only))
+
+    def get(self) -> Any:
+        try:
+            fr = next(self._it)
+        except StopIteration:
+            return None
+        return fr, self._vl(fr.image)
+
+    def get_nowait(self) -> Any:
+        raise queue.Empty
 
 
 def _push_thumb(heap: list[Any], item: tuple[float, int, int, bytes], cap: int) -> None:

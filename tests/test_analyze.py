@@ -138,7 +138,8 @@ def test_cli_json_summary(survey, tmp_path, capsys):
 
     with pytest.raises(SystemExit) as e:
         main(["-q", "analyze", str(survey.video), str(survey.log), "--out", str(tmp_path / "o"),
-              "--sync", "manual", "--time-offset", "5", "--json", "--every", "0.5", "--no-report"])
+              "--sync", "manual", "--time-offset", "5", "--json", "--every", "0.5", "--no-report",
+              "--workers", "1"])
     assert e.value.code == 0
     s = json.loads(capsys.readouterr().out)
     assert s["suspects"] >= 8 and s["out_dir"] == str(tmp_path / "o")

@@ -73,6 +73,8 @@ def _float_list(ctx: click.Context, param: click.Parameter, value: str | None) -
               help="Never merge detections further apart than this into one suspect (m).")
 @click.option("--reference", help="Tracking reference: circle:r=5,period=360,z=2.3 or a CSV [default: setpoints].")
 @click.option("--thumbnails", type=int, default=12, show_default=True, help="Top suspects shown with a picture.")
+@click.option("--workers", type=click.IntRange(1, 64), default=2, show_default=True,
+              help="Threads: 2 decodes in one while the other segments; 1 runs everything inline.")
 @click.option("--no-report", is_flag=True, help="Skip report.html.")
 @json_option
 def command(video: Path, log: Path, out_dir: Path | None, overwrite: bool, no_resume: bool,
