@@ -626,3 +626,18 @@ def test_text_log_with_crlf_and_banner(written: dict[str, Path], tmp_path: Path)
         np.testing.assert_array_equal(a.stream(name).to_numpy(), b.stream(name).to_numpy())
     assert b.meta.extra["params"] == a.meta.extra["params"]
     assert b.meta.firmware == a.meta.firmware
+
+
+@pytest.mark.parametrize("ext", [".bin", ".log"])
+def test_dataflash_controls_without_rates_and_rates_without_controls(
+    ext: str, flights, tmp_path: Path
+) -> None:
+    src = flights["ardupilot"]
+    only_controls = src.replace(rates=src.rates.iloc[:0])
+    got = read_flight(write_flight(only_controls, tmp_path / f"c{ext}"))
+    np.testing.assert_allclose(got.controls["roll"], src.controls["roll"], atol=1e-6)
+    assert got.meta.extra["sources"]["rates"] == "IMU gyro"  # RATE holds no body rates here
+    only_rates = src.replace(controls=src.controls.iloc[:0])
+    got = read_flight(write_flight(only_rates, tmp_path / f"r{ext}"))
+    assert not got.has("controls")
+    np.testing.assert_allclose(got.rates["q_rad_s"], src.rates["q_rad_s"], atol=2e-5)

@@ -600,13 +600,15 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
     if rate:
         t, tab = rate
         d2r = np.pi / 180.0
-        streams["rates"] = frame(
+        body = frame(
             t,
             p_rad_s=_g(tab, "R", scale=d2r),
             q_rad_s=_g(tab, "P", scale=d2r),
             r_rad_s=_g(tab, "Y", scale=d2r),
         )
-        src["rates"] = "RATE"
+        if np.isfinite(body[["p_rad_s", "q_rad_s", "r_rad_s"]].to_numpy()).any():
+            streams["rates"] = body
+            src["rates"] = "RATE"
         ctun = timed("CTUN")
         thr = np.full(len(t), np.nan)
         if ctun:
@@ -615,11 +617,13 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
             th = _g(ct, "ThO") if "ThO" in ct else _g(ct, "ThrOut", scale=1e-3)
             thr = interp_to(t, ctun[0], th)
         if "ROut" in tab:
-            streams["controls"] = frame(
+            ctl = frame(
                 t, roll=_g(tab, "ROut"), pitch=_g(tab, "POut"), yaw=_g(tab, "YOut"), thrust=thr
             )
-            src["controls"] = "RATE.ROut/POut/YOut + CTUN.ThO"
-    elif imu:
+            if np.isfinite(ctl[["roll", "pitch", "yaw", "thrust"]].to_numpy()).any():
+                streams["controls"] = ctl
+                src["controls"] = "RATE.ROut/POut/YOut + CTUN.ThO"
+    if "rates" not in streams and imu:
         t, tab = imu
         streams["rates"] = frame(
             t, p_rad_s=_g(tab, "GyrX"), q_rad_s=_g(tab, "GyrY"), r_rad_s=_g(tab, "GyrZ")
@@ -1100,8 +1104,9 @@ def _build_messages(flight: Flight) -> tuple[list[_Msg], list[_Msg]]:
                 AEKF=3,
             )
         )
-    if flight.has("rates"):
-        r = flight.rates
+    if flight.has("rates") or flight.has("controls"):
+        # RATE carries both; without body rates it is written at the control instants
+        r = flight.rates if flight.has("rates") else flight.controls[["t_s"]]
         tr = r["t_s"].to_numpy()
         c = flight.controls
         tc = c["t_s"].to_numpy()
