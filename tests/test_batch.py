@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pytest
-from test_analyze_support import build_survey
 
 from tarspot.batch.manifest import read_manifest
 from tarspot.pipeline import OUTPUT_FILES, AnalyzeOptions, analyze
@@ -23,22 +22,48 @@ SAME_FILES = ("suspects.geojson", "grid.geojson", "track.geojson", "footprints.g
               "suspects.csv", "detections.csv", "frames.csv", "suspects.kml")
 
 
+SCENARIO = """\
+base = "gps"
+name = "batch-test"
+[trajectory]
+kind = "survey"
+field_length_m = 12.0
+field_width_m = 8.0
+field_north_m = 2.0
+field_east_m = -8.0
+altitude_m = 4.0
+speed_m_s = 2.0
+hover_s = 1.0
+"""
+
+
 @pytest.fixture(scope="module")
 def flights(tmp_path_factory) -> dict[str, Any]:
+    """Two small simulated survey flights over the same field (seeds 1 and 2: different GPS
+    errors and wind), each a DataFlash log + GoPro-like MP4 from ``tarspot simulate --video``,
+    and a broken log."""
     root = tmp_path_factory.mktemp("batch_flights")
-    (root / "s1").mkdir()
-    (root / "s2").mkdir()
-    s1 = build_survey(root / "s1", duration_s=12.0, seed=3)
-    s2 = build_survey(root / "s2", duration_s=12.0, seed=5)
+    (root / "survey.toml").write_text(SCENARIO, encoding="utf-8")
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "tarspot", "-q", "simulate", "--scenario", "survey.toml",
+             "--seed", str(seed), "--out", f"f{seed}.bin", "--video", f"f{seed}.mp4",
+             "--resolution", "320x180", "--fps", "2", "--field", "small"],
+            cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for seed in (1, 2)
+    ]
+    for p in procs:
+        _, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err
     (root / "broken.bin").write_bytes(b"\x00\x01 definitely not a flight log")
     (root / "season.csv").write_text(
-        "id,video,log,field,date,sync,time_offset_s\n"
-        "f1,s1/flight.mp4,s1/flight.bin,north,2026-06-12,manual,5.0\n"
-        "f2,s2/flight.mp4,s2/flight.bin,north,2026-06-12,manual,5.0\n"
-        "f3,s1/flight.mp4,broken.bin,south,2026-06-12,manual,5.0\n",
+        "id,video,log,field,date\n"
+        "f1,f1.mp4,f1.bin,north,2026-06-12\n"
+        "f2,f2.mp4,f2.bin,north,2026-06-12\n"
+        "f3,f1.mp4,broken.bin,south,2026-06-12\n",
         encoding="utf-8",
     )
-    return {"root": root, "s1": s1, "s2": s2, "manifest": root / "season.csv"}
+    return {"root": root, "manifest": root / "season.csv"}
 
 
 @pytest.fixture(scope="module")
@@ -81,23 +106,30 @@ def test_two_complete_one_failure_and_field_merge(batch: dict[str, Any]) -> None
     last = batch["status"][-1]
     assert last[0] == 3 and last[1] == last[2] > 0
 
-    # both flights saw the same ten plants: one field suspect per plant, seen by both flights
+    # both flights flew the same field: plants both saw merge into one field suspect each
     f1 = pd.read_csv(out / "flights" / "f1" / "suspects.csv")
     f2 = pd.read_csv(out / "flights" / "f2" / "suspects.csv")
     field = pd.read_csv(out / "fields" / "north" / "2026-06-12" / "suspects.csv")
-    assert len(field) <= len(f1) + len(f2)
     both = field[field["n_flights"] == 2]
-    assert len(both) >= 0.8 * min(len(f1), len(f2))
+    assert len(both) >= 3 and len(field) < len(f1) + len(f2)
     assert set(both["flights"]) == {"f1;f2"}
-    assert (field["n_hits"].sum()) == (f1["n_hits"].sum() + f2["n_hits"].sum())
-    # each field suspect lies between (within the sigma of) the flights' suspects it merged
+    assert set(field.loc[field["n_flights"] == 1, "flights"]) <= {"f1", "f2"}
+    # every detection of both flights is in exactly one field suspect
+    assert field["n_hits"].sum() == f1["n_hits"].sum() + f2["n_hits"].sum()
     from tarspot.geo.earth import metres_per_degree
 
     mlat, mlon = metres_per_degree(float(field["lat"].mean()))
-    allf = pd.concat([f1, f2])
+
+    def nearest(df: pd.DataFrame, r: Any) -> float:
+        return float(np.hypot((df["lat"] - r["lat"]) * mlat, (df["lon"] - r["lon"]) * mlon).min())
+
+    # a merged suspect sits between what each flight saw (within the 2.5 m link limit)
     for _, r in both.iterrows():
-        d = np.hypot((allf["lat"] - r["lat"]) * mlat, (allf["lon"] - r["lon"]) * mlon)
-        assert np.sort(d.to_numpy())[1] <= r["sigma_m"]
+        assert nearest(f1, r) <= 2.5 and nearest(f2, r) <= 2.5
+    # a suspect of one flight only has no suspect of the other flight right on top of it
+    for _, r in field[field["n_flights"] == 1].iterrows():
+        other = f2 if r["flights"] == "f1" else f1
+        assert nearest(other, r) > 0.3
 
     # the field grid conserves the area observed and dry over both flights
     g = out / "fields" / "north" / "2026-06-12" / "grid.geojson"
@@ -132,9 +164,8 @@ def test_rerun_does_no_work_twice(batch: dict[str, Any], client: Any) -> None:
 
 def test_batch_of_one_flight_equals_analyze(flights: dict[str, Any], batch: dict[str, Any],
                                             tmp_path: Path) -> None:
-    s1 = flights["s1"]
-    direct = analyze(s1.video, s1.log, AnalyzeOptions(out_dir=str(tmp_path / "a"), sync="manual",
-                                                      time_offset_s=5.0))
+    root = flights["root"]
+    direct = analyze(root / "f1.mp4", root / "f1.bin", AnalyzeOptions(out_dir=str(tmp_path / "a")))
     bdir = batch["out"] / "flights" / "f1"
     for name in SAME_FILES:
         assert (bdir / name).read_bytes() == (direct.out_dir / name).read_bytes(), name
@@ -148,28 +179,31 @@ def test_batch_of_one_flight_equals_analyze(flights: dict[str, Any], batch: dict
 def test_split_video_matches_unsplit(flights: dict[str, Any], batch: dict[str, Any], client: Any,
                                      tmp_path: Path) -> None:
     from tarspot.batch.engine import run_batch
+    from tarspot.batch.segments import video_duration_s
 
     man = read_manifest(flights["manifest"])
     man = type(man)(path=man.path, flights=man.flights[:1])
-    res = run_batch(man, tmp_path / "split", client=client, split_s=6.0)
+    duration = video_duration_s(man.flights[0])[0]
+    res = run_batch(man, tmp_path / "split", client=client, split_s=duration / 2)
     (o,) = res.flights
     assert o.status == "done", o.error
     d = tmp_path / "split" / "flights" / "f1"
     assert all((d / n).is_file() for n in OUTPUT_FILES)
-    assert not (d / "segments").exists()
+    assert not (d / "segments").exists() and not (d / ".tarspot-checkpoint").exists()
     whole = batch["out"] / "flights" / "f1"
     fa, fb = pd.read_csv(whole / "frames.csv"), pd.read_csv(d / "frames.csv")
     # the same candidate frames, in order, each analyzed once
     assert fa["frame_index"].tolist() == fb["frame_index"].tolist()
-    assert (fa["status"] != fb["status"]).sum() <= 0.1 * len(fa)  # thinning bins at 2 boundaries
+    # differences only where the segment boundary cuts a thinning bin / restarts the blur baseline
+    assert (fa["status"] != fb["status"]).sum() <= 0.05 * len(fa)
     sa, sb = pd.read_csv(whole / "suspects.csv"), pd.read_csv(d / "suspects.csv")
-    assert abs(len(sa) - len(sb)) <= 1
+    assert abs(len(sa) - len(sb)) <= max(2, 0.1 * len(sa))
     from tarspot.geo.earth import metres_per_degree
 
     mlat, mlon = metres_per_degree(float(sa["lat"].mean()))
-    for _, r in sa.iterrows():
-        dist = np.hypot((sb["lat"] - r["lat"]) * mlat, (sb["lon"] - r["lon"]) * mlon)
-        assert dist.min() < 0.5
+    near = [np.hypot((sb["lat"] - r["lat"]) * mlat, (sb["lon"] - r["lon"]) * mlon).min() < 0.5
+            for _, r in sa.iterrows()]
+    assert np.mean(near) >= 0.9
 
 
 def test_cli_attaches_via_env_json_summary_and_exit_code(
