@@ -641,3 +641,16 @@ def test_dataflash_controls_without_rates_and_rates_without_controls(
     got = read_flight(write_flight(only_rates, tmp_path / f"r{ext}"))
     assert not got.has("controls")
     np.testing.assert_allclose(got.rates["q_rad_s"], src.rates["q_rad_s"], atol=2e-5)
+
+
+@pytest.mark.parametrize("ext", list(EXTENSIONS))
+def test_streams_the_flight_lacks_stay_empty(ext: str, flights, tmp_path: Path) -> None:
+    src = flights["ardupilot"]
+    part = Flight.build(
+        position=src.position, attitude=src.attitude, gps=src.gps, meta=src.meta, origin=src.origin
+    )
+    got = read_flight(write_flight(part, tmp_path / f"part{ext}"))
+    have = {n for n in STREAMS if got.has(n)}
+    assert {"position", "attitude", "gps"} <= have
+    # derived copies are allowed (ULog/MCAP carry rates or pose alongside), invented data is not
+    assert not ({"velocity", "setpoints", "controls", "actuators", "triggers", "imu"} & have)

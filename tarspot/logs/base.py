@@ -322,7 +322,16 @@ def finish_flight(
     path: Path,
     utc_offset_s: float | None = None,
 ) -> Flight:
-    """Build the Flight, deriving local position from GPS/global when the log has none."""
+    """Build the Flight, deriving local position from GPS/global when the log has none.
+
+    A stream whose every value column is NaN (e.g. RATE outputs of a log without controls) holds
+    no data: it is left empty rather than reported with a rate and a count.
+    """
+    for name in list(streams):
+        df = streams[name]
+        cols = [c for c in df.columns if c != "t_s"]
+        if len(df) and cols and not np.isfinite(df[cols].to_numpy(np.float64)).any():
+            del streams[name]
     pos = streams.get("position")
     if pos is None or len(pos) == 0 or not np.isfinite(pos[["north_m", "east_m"]].to_numpy()).any():
         source = None
