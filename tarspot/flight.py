@@ -311,9 +311,7 @@ class Flight:
                 "fix3d_fraction": round(float(np.mean(good)), 4),
                 "time_locked_fraction": round(float(np.mean(np.isfinite(utc))), 4),
                 "hdop_median": _nanround(_nanmedian(gps["hdop"].to_numpy(np.float64))),
-                "satellites_median": _nanround(
-                    _nanmedian(gps["satellites"].to_numpy(np.float64))
-                ),
+                "satellites_median": _nanround(_nanmedian(gps["satellites"].to_numpy(np.float64))),
             }
         extent = None
         if len(self.position):
