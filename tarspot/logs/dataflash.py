@@ -382,8 +382,7 @@ class _TextTables(_Tables):
             skipinitialspace=True,
             on_bad_lines="skip",
             engine="c",
-            dtype=str if False else None,
-            na_values=["nan", "NaN", "-nan", "inf"],
+            na_values=["nan", "NaN", "-nan"],
             keep_default_na=True,
         )
         out: dict[str, np.ndarray] = {}
