@@ -589,6 +589,30 @@ def _camera_telemetry(
 # ---------------------------------------------------------------------- survey
 
 
+def _deterministic_writer_class() -> type:
+    """GoProWriter whose x264 output is bit-reproducible.
+
+    With macroblock-tree rate control the bundled libx264 gives run-to-run different bitstreams
+    for identical input (measured: 3-21 of 21 decoded frames differ, even with threads=1);
+    ``no-mbtree`` makes it repeatable at a few percent of bitrate. GoProWriter has no option for
+    encoder parameters yet, so the x264 parameters are amended before the encoder opens (it
+    opens on the first frame).
+    """
+    from tarspot.video.gopro_write import GoProWriter
+
+    class DeterministicGoProWriter(GoProWriter):
+        def _open_chapter(self) -> Any:
+            ch = super()._open_chapter()
+            if self.codec == "h264":
+                cc = ch.stream.codec_context
+                opts = dict(cc.options)
+                opts["x264-params"] = (opts.get("x264-params", "") + ":no-mbtree=1").lstrip(":")
+                cc.options = opts
+            return ch
+
+    return DeterministicGoProWriter
+
+
 def _choose_texel(
     traj: Trajectory, cam: Camera, field: Field, t_sim: NDArray[np.float64], ground_down_m: float
 ) -> float:
@@ -627,6 +651,7 @@ def render_survey(
     tz_offset_min: int = -360,
     gps_lock_s: float = 2.0,
     overwrite: bool = True,
+    deterministic: bool = True,
 ) -> RenderSummary:
     """Render a GoPro-like survey video of ``field`` along the simulated flight ``result``.
 
@@ -673,6 +698,9 @@ def render_survey(
     gps_lock_s : camera GPS acquires lock this long after the recording starts.
     overwrite : bool
         Replace existing outputs.
+    deterministic : bool
+        Bit-reproducible H.264 (x264 without macroblock-tree rate control; see
+        :func:`_deterministic_writer_class`).
 
     Returns
     -------
@@ -739,7 +767,7 @@ def render_survey(
     outside = ~the_field.contains(pn, pe)
     if outside.any():
         msg = (
-            f"the camera is outside the field for {outside.mean() * 100:.0f}% of the frames "
+            f"the camera is outside the field for {outside.mean() * 100:.1f}% of the frames "
             f"(first at t_video={t_video[np.argmax(outside)]:.2f} s); bare soil is rendered there"
         )
         log.warning(msg)
@@ -748,7 +776,8 @@ def render_survey(
     utc_at_video0 = float(result.utc_start_s) + clock_offset_s
     rng = np.random.default_rng([seed, sim_seed, 3])
     lens_mode = "W" if "wide" in cam.name.lower() else "L"
-    writer = GoProWriter(
+    writer_cls = _deterministic_writer_class() if deterministic else GoProWriter
+    writer = writer_cls(
         video_path,
         width=cam.width,
         height=cam.height,
