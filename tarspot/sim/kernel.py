@@ -44,7 +44,7 @@ REC_COLUMNS = (
     "gps_x_m", "gps_y_m", "gps_z_m", "gps_vx_m_s", "gps_vy_m_s", "gps_vz_m_s",
     "baro_z_m",
     "u_z_m_s2", "p_m_s2", "z3_x", "z3_y",
-    "acc_x_m_s2", "acc_y_m_s2", "acc_z_m_s2",
+    "acc_x_m_s2", "acc_y_m_s2", "acc_z_m_s2", "armed",
 )  # fmt: skip
 NREC = len(REC_COLUMNS)
 R = {name: i for i, name in enumerate(REC_COLUMNS)}
@@ -140,6 +140,10 @@ def pre_control(  # type: ignore[no-untyped-def]
     ds = np.empty(s.shape[0])
     dl = np.empty(4)
     deriv(s, fapp, alloc, wind[k], prm, dis, t, ref[2], ref[5], ref[9], ds, dl)
+    if s[2] <= 0.0 and ds[5] <= 0.0:
+        # resting on the ground: the reaction force cancels the acceleration (the IMU feels it)
+        for i in range(3, 6):
+            ds[i] = 0.0
     row = rec[k]
     row[0] = t
     for i in range(12):
@@ -233,15 +237,21 @@ def pre_control(  # type: ignore[no-untyped-def]
 @numba.njit(cache=True)
 def post_control(  # type: ignore[no-untyped-def]
     k, period, nsub, delay, s, fapp, fprev, out, aux, rec, refs, phase, wind, prm, alloc,
-    ainv, dis, lim,
+    ainv, dis, lim, ctx,
 ):  # fmt: skip
     """Mix, delay, integrate one period; ground contact; divergence code (0 = fine)."""
     row = rec[k]
     fnew = np.empty(4)
     sat = 0.0
-    if phase[k] == 4:
+    # land detector: on the ground for 0.5 s while landing -> disarm for good
+    if phase[k] == 3 and s[2] <= 0.0:
+        ctx[1] += period
+        if ctx[1] >= 0.5:
+            ctx[2] = 1.0
+    if phase[k] == 4 or ctx[2] > 0.0:  # disarmed: motors off, nothing commanded
         for i in range(4):
             fnew[i] = 0.0
+            out[i] = 0.0
     else:
         sat = mix(out[0], out[1], out[2], out[3], ainv, prm[P_FMAX], fnew)
     for i in range(4):
@@ -249,6 +259,7 @@ def post_control(  # type: ignore[no-untyped-def]
         row[33 + i] = fnew[i]
         row[58 + i] = aux[i]
     row[37] = sat
+    row[65] = 0.0 if (phase[k] == 4 or ctx[2] > 0.0) else 1.0
     if delay > 0:
         for i in range(4):
             fapp[i] = fprev[i]
@@ -303,7 +314,7 @@ def run_chunk(  # type: ignore[no-untyped-def]
                     perfect)  # fmt: skip
         control_law(cp, cs, est, refs[k], period, out, aux)
         code = post_control(k, period, nsub, delay, s, fapp, fprev, out, aux, rec, refs,
-                            phase, wind, prm, alloc, ainv, dis, lim)  # fmt: skip
+                            phase, wind, prm, alloc, ainv, dis, lim, ctx)  # fmt: skip
         if code != 0:
             return k + 1, code
     return k1, 0

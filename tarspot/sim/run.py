@@ -222,7 +222,7 @@ def simulate(
     phase = np.ascontiguousarray(ref.phase.astype(np.int64))
     e_gps = np.ascontiguousarray(errs.gps_pos)
     e_gvel = np.ascontiguousarray(errs.gps_vel)
-    e_baro = np.ascontiguousarray(errs.baro)
+    e_baro = np.ascontiguousarray(errs.baro - errs.baro[0])  # zeroed at arming
     nsub = int(sc.timing.substeps)
     delay = int(sc.timing.delay_steps)
     total_s = (n - 1) * period
@@ -256,7 +256,7 @@ def simulate(
                 out[:] = u
                 code = K.post_control(
                     k, period, nsub, delay, s, fapp, fprev, out, aux, rec, refs, phase, wind,
-                    prm, alloc, ainv, dis, lim,
+                    prm, alloc, ainv, dis, lim, ctx,
                 )  # fmt: skip
                 k += 1
                 if code:
@@ -360,6 +360,7 @@ def _truth_frame(
     for i in range(4):
         d[f"m{i + 1}_n"] = col(f"f{i + 1}_n")
     d["saturated"] = col("saturated") > 0.5
+    d["armed"] = col("armed") > 0.5
     d["delta_z_m_s2"] = col("delta_z_m_s2")
     d["delta_psi_rad_s2"] = col("delta_psi_rad_s2")
     d["delta_theta_rad_s2"] = col("delta_theta_rad_s2")

@@ -25,6 +25,7 @@ from tarspot.errors import InputError
 FloatArray = NDArray[np.float64]
 
 PHASE_GROUND, PHASE_TAKEOFF, PHASE_MISSION, PHASE_LANDING, PHASE_DISARMED = 0, 1, 2, 3, 4
+LAND_OVERSHOOT_M = 2.0
 PHASE_NAMES = {0: "ground", 1: "takeoff", 2: "mission", 3: "landing", 4: "disarmed"}
 
 
@@ -307,9 +308,12 @@ def _takeoff_land(
     legs += [
         *mission,
         Hold(last, cfg.hover_s, phase=PHASE_LANDING),
-        Line(last, (last[0], last[1], 0.0), cfg.descent_m_s, cfg.accel_m_s2 / 2.0,
+        # like an autopilot's land mode the target keeps descending below the ground, so the
+        # vehicle touches down wherever the estimate thinks the ground is; the loop's land
+        # detector disarms 0.5 s after touchdown
+        Line(last, (last[0], last[1], -LAND_OVERSHOOT_M), cfg.descent_m_s, cfg.accel_m_s2 / 2.0,
              phase=PHASE_LANDING),  # fmt: skip
-        Hold((last[0], last[1], 0.0), 1.0, phase=PHASE_DISARMED),
+        Hold((last[0], last[1], -LAND_OVERSHOOT_M), 1.0, phase=PHASE_DISARMED),
     ]
     return legs
 
