@@ -57,6 +57,8 @@ def test_bad_scenario_file_names_the_key(tmp_path, capsys) -> None:
     assert "sensors.gps_noise" in err and err.strip().count("\n") == 0
     code, _, err = run(capsys, "--trajectory", "spiral", "--out", str(tmp_path / "x.bin"))
     assert code == 2 and "spiral" in err
+    code, _, err = run(capsys, "--out", str(tmp_path / "x.txt"))
+    assert code == 2 and "extension" in err
 
 
 def test_compare_mode_writes_md_csv_json(tmp_path, capsys) -> None:

@@ -299,3 +299,45 @@ def test_user_controller_protocol_runs_the_same_loop() -> None:
     cols = ["north_m", "east_m", "down_m", "roll_rad", "est_north_m", "u_s_n", "tau_phi_nm"]
     np.testing.assert_allclose(a.truth[cols].to_numpy(), b.truth[cols].to_numpy(), atol=1e-9)
     assert b.controller["name"] == "wrapped PD"
+
+
+def test_mixer_bounds_and_exactness() -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from tarspot.sim.kernel import mix
+
+    veh = Vehicle(frame="X")
+    alloc = veh.allocation()
+    ainv = np.linalg.inv(alloc)
+    fmax = veh.thrust_max_n
+
+    @settings(max_examples=300, deadline=None)
+    @given(
+        st.floats(0, 40), st.floats(-3, 3), st.floats(-3, 3), st.floats(-0.3, 0.3)
+    )
+    def check(u: float, tphi: float, tth: float, tpsi: float) -> None:
+        f = np.zeros(4)
+        sat = mix(u, tphi, tth, tpsi, ainv, fmax, f)
+        assert np.all(f >= 0) and np.all(f <= fmax)
+        if sat == 0.0:
+            assert np.allclose(alloc @ f, [u, tphi, tth, tpsi], atol=1e-9)
+        else:
+            # roll/pitch keep their ratio even when limited
+            got = alloc @ f
+            if abs(tphi) + abs(tth) > 1e-6 and abs(got[1]) + abs(got[2]) > 1e-6:
+                assert tphi * got[2] - tth * got[1] == pytest.approx(0.0, abs=1e-6)
+
+    check()
+
+
+def test_camera_triggers_by_distance() -> None:
+    res = simulate(short("nominal", 60.0, trajectory={"kind": "survey"},
+                         camera={"distance_m": 5.0}))  # fmt: skip
+    f = res.to_flight()
+    trig = f.triggers
+    assert len(trig) > 3
+    n, e, _ = geodetic_to_ned(trig.lat_deg.to_numpy(), trig.lon_deg.to_numpy(),
+                              trig.alt_m.to_numpy(), res.origin)  # fmt: skip
+    gaps = np.hypot(np.diff(n), np.diff(e))
+    assert np.all(gaps >= 4.9) and np.median(gaps) < 5.2
