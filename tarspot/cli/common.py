@@ -52,6 +52,8 @@ def _fmt(v: Any) -> str:
     if isinstance(v, float):
         if not math.isfinite(v):
             return "-"
+        if abs(v) >= 1e5:  # e.g. UTC offsets in Unix seconds: keep the digits
+            return f"{v:.3f}"
         return f"{v:.6g}"
     if isinstance(v, bool):
         return "yes" if v else "no"
