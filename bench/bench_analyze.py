@@ -115,12 +115,14 @@ def decode_all(video: Path) -> tuple[float, int]:
 
 def run_analyze(video: Path, log: Path, out: Path, offset: float, *extra: str) -> tuple[float, float, dict]:
     """Wall time, peak RSS (MB) and summary of one analyze run in a fresh subprocess."""
+    # VmHWM (peak RSS of this process image) rather than ru_maxrss, which on Linux keeps the
+    # pre-exec peak of the forking parent (the bench holds a large ground texture).
     code = (
-        "import json,resource,sys,time;from tarspot.cli.main import main\n"
+        "import json,sys,time;from tarspot.cli.main import main\n"
         "t=time.perf_counter()\n"
         "try:\n main(sys.argv[1:])\nexcept SystemExit as e:\n code=e.code\n"
-        "print(json.dumps({'wall':time.perf_counter()-t,'code':code,"
-        "'rss_mb':resource.getrusage(resource.RUSAGE_SELF).ru_maxrss/1024}),file=sys.stderr)\n"
+        "hwm=[int(l.split()[1]) for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
+        "print(json.dumps({'wall':time.perf_counter()-t,'code':code,'rss_mb':hwm/1024}),file=sys.stderr)\n"
     )
     cmd = [sys.executable, "-c", code, "-q", "analyze", str(video), str(log), "--out", str(out), "--overwrite",
            "--no-resume", "--time-offset", str(offset), "--sync", "manual", "--json", *extra]

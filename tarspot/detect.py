@@ -260,6 +260,19 @@ def _integral(mask: np.ndarray) -> np.ndarray:
     return cv2.integral(np.ascontiguousarray(mask, dtype=np.uint8), sdepth=cv2.CV_32S)
 
 
+def _block_means(m: np.ndarray, step: int, nv: int, nu: int) -> np.ndarray:
+    """Mean of ``m`` over ``step``-px blocks (the last row/column of blocks may be smaller)."""
+    H, W = m.shape
+    ph, pw = nv * step - H, nu * step - W
+    pad = np.pad(m, ((0, ph), (0, pw))) if ph or pw else m
+    sums = pad.reshape(nv, step, nu, step).sum(axis=(1, 3), dtype=np.int64)
+    rows = np.full(nv, step)
+    cols = np.full(nu, step)
+    rows[-1] = H - (nv - 1) * step
+    cols[-1] = W - (nu - 1) * step
+    return sums / (rows[:, None] * cols[None, :])
+
+
 def _box_sum(ii: np.ndarray, v0: Any, u0: Any, v1: Any, u1: Any) -> Any:
     return ii[v1, u1] - ii[v0, u1] - ii[v1, u0] + ii[v0, u0]
 
@@ -335,11 +348,16 @@ def detect_frame(
     h = st[:, cv2.CC_STAT_HEIGHT].astype(np.int64)
     area = st[:, cv2.CC_STAT_AREA].astype(np.int64)
     H, W = m.shape
-    ii = _integral(m)
     wu0, wv0 = np.clip(x0 - w // 2, 0, W), np.clip(y0 - h // 2, 0, H)
     wu1, wv1 = np.clip(x0 + w + w // 2, 0, W), np.clip(y0 + h + h // 2, 0, H)
     win = np.maximum((wu1 - wu0) * (wv1 - wv0), 1)
-    dry = _box_sum(ii, wv0, wu0, wv1, wu1) / win
+    if k > 64:  # many blobs: one summed-area table beats many window sums
+        dry = _box_sum(_integral(m), wv0, wu0, wv1, wu1) / win
+    else:
+        dry = np.array(
+            [np.count_nonzero(m[b0:b1, a0:a1]) for a0, b0, a1, b1 in zip(wu0, wv0, wu1, wv1)],
+            dtype=np.float64,
+        ) / win
     budget = budget or ErrorBudget()
     sigma = budget.drms_m(
         height_m=pose.height_m,
@@ -473,7 +491,7 @@ def frame_cell_coverage(
     camera: Any,
     grid: GridSpec,
     *,
-    step_px: int = 8,
+    step_px: int | None = None,
     max_range_factor: float = 3.0,
     project: ProjectFn | None = None,
 ) -> pd.DataFrame:
@@ -489,7 +507,9 @@ def frame_cell_coverage(
     if not (pose.height_m > 0 and math.isfinite(pose.height_m)):
         return empty
     H, W = mask.shape
-    step = max(int(step_px), 1)
+    # ~100 blocks across (8 px at 640-800 px wide, 16 px at 1280, 38 px at 4K): the grid needs
+    # block areas, not pixel detail
+    step = max(int(step_px) if step_px else max(8, W // 100), 1)
     us = np.unique(np.append(np.arange(0, W, step), W))
     vs = np.unique(np.append(np.arange(0, H, step), H))
     uu, vv = np.meshgrid(us.astype(float), vs.astype(float))
@@ -516,11 +536,7 @@ def frame_cell_coverage(
     area = 0.5 * np.abs((an - cn) * (be - qe) - (bn - qn) * (ae - ce))
     cen_n = pose.north_m + (an + bn + cn + qn) / 4
     cen_e = pose.east_m + (ae + be + ce + qe) / 4
-    ii = _integral(np.asarray(mask, dtype=np.uint8))
-    v0, v1 = vs[:-1, None], vs[1:, None]
-    u0, u1 = us[None, :-1], us[None, 1:]
-    npx = (v1 - v0) * (u1 - u0)
-    frac = _box_sum(ii, v0, u0, v1, u1) / np.maximum(npx, 1)
+    frac = _block_means(np.asarray(mask, dtype=np.uint8), step, len(vs) - 1, len(us) - 1)
     good = np.isfinite(area)
     if not good.any():
         return empty

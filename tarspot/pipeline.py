@@ -519,11 +519,24 @@ def analyze(
     from tarspot.video.reader import open_video
 
     warnings: list[str] = []
+    sets = resolve_sets(opts.thresholds)
+    map_set = _map_set_name(sets, opts.space)
+    # Load the 16 MB table and the compiled gather kernel while the log is read and aligned.
+    seg_box: dict[str, Any] = {}
+
+    def _warm() -> None:
+        try:
+            sg = LutSegmenter(sets)
+            sg.bits(np.zeros((2, 2, 3), np.uint8))
+            seg_box["seg"] = sg
+        except BaseException as e:  # re-raised in the main thread
+            seg_box["error"] = e
+
+    warm = threading.Thread(target=_warm, daemon=True)
+    warm.start()
     flight = read_flight(lpath)
     video = open_video(vids[0] if len(vids) == 1 else vids)
     reference = Q.parse_reference(opts.reference) if opts.reference else None
-    sets = resolve_sets(opts.thresholds)
-    map_set = _map_set_name(sets, opts.space)
     alignment = align(video, flight, method=opts.sync, time_offset_s=opts.time_offset_s)
     camera = Camera.load(opts.camera, width=video.width, height=video.height)
 
@@ -594,7 +607,10 @@ def analyze(
         fp0 = footprint(camera, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, height_m=h_med)
         ext = np.ptp(np.asarray(fp0, float), axis=0)
         thin = 0.25 * float(np.min(ext)) if np.all(np.isfinite(ext)) else 0.0
-    seg = LutSegmenter(sets)
+    warm.join()
+    if "error" in seg_box:
+        raise seg_box["error"]
+    seg = seg_box["seg"]
 
     key = fingerprint(vpath, lpath, opts)
     ckpt = Checkpoint(out_dir, key)

@@ -436,7 +436,7 @@ def gps_quality(flight: Flight) -> GpsQuality | None:
     )
 
 
-def coverage_area_m2(footprints: Sequence[np.ndarray], *, resolution_m: float = 0.25) -> float:
+def coverage_area_m2(footprints: Sequence[np.ndarray], *, resolution_m: float = 0.5) -> float:
     """Area of the union of ground footprints ((K, 2) north/east polygons), by rasterising.
 
     The raster step grows if needed so the canvas stays ≤ 4096² cells.
