@@ -341,3 +341,34 @@ def test_camera_triggers_by_distance() -> None:
                               trig.alt_m.to_numpy(), res.origin)  # fmt: skip
     gaps = np.hypot(np.diff(n), np.diff(e))
     assert np.all(gaps >= 4.9) and np.median(gaps) < 5.2
+
+
+def test_rigid6dof_conserves_momentum_and_matches_paper_near_hover() -> None:
+    from tarspot.sim.model import rk4_step
+
+    veh = Vehicle(plant="rigid6dof", motor_tau_s=0.0)
+    prm = veh.params()
+    prm[0] = 1e9  # huge mass: thrust-free rotation only matters here
+    alloc = veh.allocation()
+    inertia = np.array([veh.ixx_kg_m2, veh.iyy_kg_m2, veh.izz_kg_m2])
+    s = np.zeros(16)
+    s[2] = 10.0
+    s[6:9] = [0.3, -0.2, 0.1]
+    s[9:12] = [1.0, -2.0, 3.0]
+
+    def invariants(x: np.ndarray) -> tuple[float, float]:
+        w = np.array(body_rates(x[6], x[7], x[9], x[10], x[11]))
+        return float(np.linalg.norm(inertia * w)), float(0.5 * np.sum(inertia * w * w))
+
+    l0, e0 = invariants(s)
+    dl = np.zeros(4)
+    for _ in range(200):  # 2 s of torque-free tumbling
+        rk4_step(s, np.zeros(4), alloc, np.zeros(3), prm, np.zeros(20), 0.0, 0.01, 10, 0.0, 0.0,
+                 0.0, dl)  # fmt: skip
+    l1, e1 = invariants(s)
+    assert l1 == pytest.approx(l0, rel=1e-8) and e1 == pytest.approx(e0, rel=1e-8)
+    # near hover it is model (11): same closed-loop metrics
+    a = simulate(short("wind", 40.0)).metrics()
+    b = simulate(short("wind", 40.0, vehicle={"plant": "rigid6dof"})).metrics()
+    for k in ("iae_true_x_m_s", "iae_true_y_m_s", "j_tau_theta_nm"):
+        assert b[k] == pytest.approx(a[k], rel=0.02), k

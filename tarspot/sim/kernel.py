@@ -13,8 +13,12 @@ import math
 import numba
 import numpy as np
 
-from tarspot.sim.control import control_law
-from tarspot.sim.estimator import (
+from tarspot.sim._jitcache import ensure_fresh
+
+ensure_fresh()  # before any compiled function is first called (that is when caches load)
+
+from tarspot.sim.control import control_law  # noqa: E402
+from tarspot.sim.estimator import (  # noqa: E402
     E_RBARO,
     E_RGPS_H,
     E_RGPS_V,
@@ -25,7 +29,7 @@ from tarspot.sim.estimator import (
     kf_predict,
     kf_update,
 )
-from tarspot.sim.model import P_FMAX, P_G, deriv, rk4_step
+from tarspot.sim.model import P_FMAX, P_G, deriv, rk4_step  # noqa: E402
 
 # record columns (paper frame: x north, y east, z up)
 REC_COLUMNS = (

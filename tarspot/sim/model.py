@@ -38,8 +38,8 @@ G = 9.81
 NSTATE = 16
 
 # indices into the plant parameter vector ``prm``
-P_M, P_IX, P_IY, P_IZ, P_FMAX, P_TAU, P_KDXY, P_KDZ, P_KDQ, P_INFLOW, P_OMR, P_G = range(12)
-NPRM = 12
+P_M, P_IX, P_IY, P_IZ, P_FMAX, P_TAU, P_KDXY, P_KDZ, P_KDQ, P_INFLOW, P_OMR, P_G, P_RIGID = range(13)
+NPRM = 13
 # indices into the matched-disturbance vector ``dis`` (channels z, psi, theta, phi)
 # amp[4], omega[4], phase[4], eps[4], bias[4]
 NDIS = 20
@@ -71,6 +71,10 @@ class Vehicle:
         Apply the Remark-1 thrust factor ``1 + 1.5 mu^2 - 3 v_z,air/(Omega R)``.
     tip_speed_m_s : float
         Rotor tip speed ``Omega R`` used by the inflow factor.
+    plant : {"paper", "rigid6dof"}
+        ``paper``: model (11) (Euler rates as body rates). ``rigid6dof``: Euler's equations on
+        the true body rates with the exact ZXY kinematics (gyroscopic terms included); reduces
+        to (11) near hover.
     """
 
     mass_kg: float = 1.3
@@ -87,8 +91,11 @@ class Vehicle:
     drag_quad_n_s2_m2: float = 0.0
     inflow: bool = False
     tip_speed_m_s: float = 66.0
+    plant: str = "paper"
 
     def __post_init__(self) -> None:
+        if self.plant not in ("paper", "rigid6dof"):
+            raise InputError(f"vehicle.plant must be 'paper' or 'rigid6dof', not {self.plant!r}")
         if self.frame not in ("+", "X", "x"):
             raise InputError(f"vehicle.frame must be '+' or 'X', not {self.frame!r}")
         for name in ("mass_kg", "ixx_kg_m2", "iyy_kg_m2", "izz_kg_m2", "arm_m", "thrust_max_n"):
@@ -143,6 +150,7 @@ class Vehicle:
         p[P_INFLOW] = 1.0 if self.inflow else 0.0
         p[P_OMR] = self.tip_speed_m_s
         p[P_G] = G
+        p[P_RIGID] = 1.0 if self.plant == "rigid6dof" else 0.0
         return p
 
 
@@ -250,9 +258,54 @@ def deriv(s, fcmd, alloc, wind, prm, dis, t, ref_z, ref_vz, ref_psi, ds, dl):  #
     ds[6] = s[9]
     ds[7] = s[10]
     ds[8] = s[11]
+    if prm[P_RIGID] > 0.0:
+        _rigid_angular(s, tphi, ttheta, tpsi, ix, iy, iz, ds)
+        ds[9] += dl[3]
+        ds[10] += dl[2]
+        ds[11] += dl[1]
+        return
     ds[9] = s[10] * s[11] * (iy - iz) / ix + tphi / ix + dl[3]
     ds[10] = s[9] * s[11] * (iz - ix) / iy + ttheta / iy + dl[2]
     ds[11] = s[9] * s[10] * (ix - iy) / iz + tpsi / iz + dl[1]
+
+
+@numba.njit(cache=True)
+def _rigid_angular(s, tphi, ttheta, tpsi, ix, iy, iz, ds):  # type: ignore[no-untyped-def]
+    """Rigid-body rotation in the paper's angles: Euler's equations on the body rates
+    ``w = E(phi, theta) eta'`` (ZXY kinematics), mapped back: ``eta'' = E^-1 (w' - E' eta')``.
+    Near hover ``E = I`` and this reduces to (11)."""
+    phi = s[6]
+    th = s[7]
+    dphi = s[9]
+    dth = s[10]
+    dpsi = s[11]
+    cf = math.cos(phi)
+    sf = math.sin(phi)
+    ct = math.cos(th)
+    st = math.sin(th)
+    # body rates (see body_rates)
+    p = ct * dphi - st * cf * dpsi
+    q = dth + sf * dpsi
+    r = st * dphi + ct * cf * dpsi
+    # Euler's equations
+    wp = (tphi - (iz - iy) * q * r) / ix
+    wq = (ttheta - (ix - iz) * r * p) / iy
+    wr = (tpsi - (iy - ix) * p * q) / iz
+    # E' eta' (time derivative of the kinematic matrix applied to the Euler rates)
+    ep = -st * dth * dphi - (ct * dth * cf - st * sf * dphi) * dpsi
+    eq = cf * dphi * dpsi
+    er = ct * dth * dphi + (-st * dth * cf - ct * sf * dphi) * dpsi
+    bp = wp - ep
+    bq = wq - eq
+    br = wr - er
+    # solve E [a, b, c] = [bp, bq, br] with E = [[ct, 0, -st cf], [0, 1, sf], [st, 0, ct cf]]
+    # rows 1 and 3: ct a - st cf c = bp ; st a + ct cf c = br  ->  a = ct bp + st br,
+    # cf c = -st bp + ct br
+    a = ct * bp + st * br
+    c = (-st * bp + ct * br) / cf
+    ds[9] = a
+    ds[11] = c
+    ds[10] = bq - sf * c
 
 
 @numba.njit(cache=True)
