@@ -302,18 +302,19 @@ def process_frame(
 
     from tarspot.color import frame_scores, postprocess, vegetation_mask
 
-    # Vegetation (the costly part) on a 2x2-subsampled frame: scores are shares of the frame and
-    # the canopy neighbourhood is a dilation of metres, so half resolution loses nothing.
-    half = np.ascontiguousarray(image[::2, ::2])
-    veg = vegetation_mask(half)
+    # Vegetation (the costly part) on a subsampled frame (every 2nd pixel up to 960 px wide,
+    # every 4th above): scores are shares of the frame and the plant neighbourhood is a box
+    # average over decimetres, so the subsampling loses nothing that matters.
     h_full, w_full = bits.shape
+    st = 2 if w_full <= 960 else 4
+    small = np.ascontiguousarray(image[::st, ::st])
+    veg = vegetation_mask(small)
     # ExG also fires on yellowish dry leaves: "green" for the neighbourhood test excludes them
-    green = veg & (bits[::2, ::2] == 0)
+    green = veg & (bits[::st, ::st] == 0)
     if ctx.canopy_radius_m > 0:
-        gsd_half = 2.0 * max(pose.height_m, 0.1) / float(getattr(ctx.camera, "fx", 1000.0))
-        r = int(np.clip(round(ctx.canopy_radius_m / gsd_half), 1, 60))
+        gsd_small = st * max(pose.height_m, 0.1) / float(getattr(ctx.camera, "fx", 1000.0))
+        r = int(np.clip(round(ctx.canopy_radius_m / gsd_small), 1, 60))
         # plant neighbourhood = where green covers >= 35 % of the surrounding box (2r+1)²
-        # weeds on soil and the soil strip along a field edge do not qualify, gaps between leaves do
         g32 = green.view(np.uint8).astype(np.float32)
         near = cv2.boxFilter(g32, -1, (2 * r + 1, 2 * r + 1)) >= ctx.canopy_min_density
         # ... and green in each of the four quadrants of a 3x wider box, so the (sunlit, dry-
@@ -325,9 +326,7 @@ def process_frame(
         # Paper thresholds also match bare soil and residue: keep dry pixels in or beside plants.
         near_full = cv2.resize(near.view(np.uint8), (w_full, h_full), interpolation=cv2.INTER_NEAREST)
         bits = bits & (near_full * np.uint8(0xFF))
-        sub_bits = bits[::2, ::2]
-    else:
-        sub_bits = bits[::2, ::2]
+    sub_bits = bits[::st, ::st]
     sub_masks = {n: (sub_bits & np.uint8(1 << i)) != 0 for i, n in enumerate(ctx.set_names)}
     raw = frame_scores(sub_masks, vegetation=veg)
     scores = {f"score_{n}": float(raw.get(f"{n}_veg_frac", raw[f"{n}_frac"])) for n in ctx.set_names}
