@@ -77,6 +77,57 @@ def timed(fn: Any) -> tuple[float, Any]:
     return time.perf_counter() - t0, out
 
 
+def _proc_cpu() -> tuple[float, float]:
+    """(user+system CPU seconds, peak RSS MB) of the calling process."""
+    import resource
+
+    t = os.times()
+    return t.user + t.system, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def workers_cpu(client: Any) -> tuple[float, float]:
+    """Summed CPU seconds of the cluster's worker processes, and their largest peak RSS (MB)."""
+    got = client.run(_proc_cpu)
+    return sum(v[0] for v in got.values()), max(v[1] for v in got.values())
+
+
+def cpu_timed(fn: Any, cpu: Any) -> tuple[float, float, Any]:
+    """(wall s, CPU s consumed, result) of ``fn()``, CPU measured by ``cpu()`` before and after."""
+    c0 = cpu()[0]
+    wall, out = timed(fn)
+    return wall, cpu()[0] - c0, out
+
+
+PINNED = """
+import os, sys, time, json
+os.sched_setaffinity(0, {{0}})  # before any thread exists: every thread of analyze inherits it
+from pathlib import Path
+from tarspot.pipeline import AnalyzeOptions, analyze
+def o(p):
+    return AnalyzeOptions(out_dir=p, sync="manual", time_offset_s=5.0, overwrite=True)
+analyze("{warm}/flight.mp4", "{warm}/flight.bin", o("{runs}/pin_warm"))
+t0 = time.perf_counter(); c0 = os.times()
+for i in (1, 2, 3):
+    analyze("{short}/flight.mp4", "{short}/flight.bin", o("{runs}/pin/f%d" % i))
+t1 = time.perf_counter(); c1 = os.times()
+analyze("{long}/flight.mp4", "{long}/flight.bin", o("{runs}/pin_long"))
+t2 = time.perf_counter(); c2 = os.times()
+print(json.dumps([t1 - t0, c1.user + c1.system - c0.user - c0.system,
+                  t2 - t1, c2.user + c2.system - c1.user - c1.system]))
+"""
+
+
+def pinned_baseline(warm: Path, short: Path, long: Path, runs: Path) -> list[float]:
+    """Sequential analyze of the 3 flights and of the long video on ONE core (a subprocess
+    pinned with sched_setaffinity): the per-core baseline the batch scales from."""
+    import subprocess
+
+    code = PINNED.format(warm=warm, short=short, long=long, runs=runs)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    out: list[float] = json.loads(r.stdout.strip().splitlines()[-1])
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/tarspot-bench-batch"))
@@ -109,12 +160,16 @@ def main(argv: list[str] | None = None) -> int:
         return AnalyzeOptions(out_dir=str(out), sync="manual", time_offset_s=5.0, overwrite=True)
 
     analyze(warm / "flight.mp4", warm / "flight.bin", opts(runs / "warm"))
-    t_seq, _ = timed(lambda: [analyze(short / "flight.mp4", short / "flight.bin",
-                                      opts(runs / "seq" / f"f{i}")) for i in (1, 2, 3)])
-    t_one, _ = timed(lambda: analyze(long / "flight.mp4", long / "flight.bin",
-                                     opts(runs / "seq_long")))
-    fig: dict[str, Any] = {"flight_s": a.duration, "long_s": a.long, "size": f"{w}x{h}",
-                           "workers": a.workers, "seq_three_s": t_seq, "analyze_long_s": t_one}
+    t_seq, c_seq, _ = cpu_timed(lambda: [analyze(short / "flight.mp4", short / "flight.bin",
+                                                 opts(runs / "seq" / f"f{i}")) for i in (1, 2, 3)],
+                                _proc_cpu)
+    t_one, c_one, _ = cpu_timed(lambda: analyze(long / "flight.mp4", long / "flight.bin",
+                                                opts(runs / "seq_long")), _proc_cpu)
+    pin = pinned_baseline(warm, short, long, runs) if hasattr(os, "sched_setaffinity") else None
+    fig: dict[str, Any] = {"pinned_1core": pin, "flight_s": a.duration, "long_s": a.long, "size": f"{w}x{h}",
+                           "workers": a.workers, "seq_three_s": t_seq, "seq_three_cpu_s": c_seq,
+                           "analyze_long_s": t_one, "analyze_long_cpu_s": c_one,
+                           "analyze_peak_rss_mb": _proc_cpu()[1]}
     t_start = time.perf_counter()
     with open_client(workers=a.workers, dashboard=False) as (client, info):
         fig["cluster_start_s"] = time.perf_counter() - t_start
@@ -127,29 +182,61 @@ def main(argv: list[str] | None = None) -> int:
                 raise SystemExit(f"bench flight failed: {bad[0].error}")
             return res
 
-        fig["batch_three_s"], _ = timed(lambda: batch(m3, "b3"))
-        fig["batch_three_auto_s"], _ = timed(lambda: batch(m3, "b3auto", split_s="auto"))
+        def cpu() -> tuple[float, float]:
+            return workers_cpu(client)
+
+        fig["batch_three_s"], fig["batch_three_cpu_s"], r = cpu_timed(lambda: batch(m3, "b3"), cpu)
+        fig["batch_three_flights_s"] = r.flights_elapsed_s
+        fig["batch_three_auto_s"], fig["batch_three_auto_cpu_s"], r = cpu_timed(
+            lambda: batch(m3, "b3auto", split_s="auto"), cpu)
+        fig["batch_three_auto_flights_s"] = r.flights_elapsed_s
         fig["auto_split"] = str(json.loads((runs / "b3auto" / "batch.json").read_text())["split_s"])
-        fig["batch_long_unsplit_s"], _ = timed(lambda: batch(m1, "l1"))
-        fig["batch_long_split_s"], _ = timed(lambda: batch(m1, "l2", split_s="auto"))
+        fig["batch_long_unsplit_s"], fig["batch_long_unsplit_cpu_s"], r = cpu_timed(
+            lambda: batch(m1, "l1"), cpu)
+        fig["batch_long_unsplit_flights_s"] = r.flights_elapsed_s
+        fig["batch_long_split_s"], fig["batch_long_split_cpu_s"], r = cpu_timed(
+            lambda: batch(m1, "l2", split_s="auto"), cpu)
+        fig["batch_long_split_flights_s"] = r.flights_elapsed_s
         fig["long_split"] = str(json.loads((runs / "l2" / "batch.json").read_text())["split_s"])
+        fig["worker_peak_rss_mb"] = cpu()[1]
     fig["speedup_three"] = t_seq / fig["batch_three_s"]
     fig["speedup_three_auto"] = t_seq / fig["batch_three_auto_s"]
     fig["speedup_long_split"] = fig["batch_long_unsplit_s"] / fig["batch_long_split_s"]
+    if pin:
+        fig["speedup_three_vs_1core"] = pin[0] / fig["batch_three_s"]
+        fig["speedup_three_auto_vs_1core"] = pin[0] / fig["batch_three_auto_s"]
     fig["loadavg"] = os.getloadavg()
     print(f"\n{a.workers} workers, flights {a.duration:.0f} s and {a.long:.0f} s at {w}x{h}, "
           f"load average {fig['loadavg'][0]:.1f} (cluster start {fig['cluster_start_s']:.1f} s)\n")
-    print("| run | wall s | speed-up |")
-    print("| --- | ---: | ---: |")
-    print(f"| 3 flights, sequential `analyze` | {t_seq:.1f} | 1.00x |")
-    print(f"| 3 flights, `batch --workers {a.workers}` | {fig['batch_three_s']:.1f} | "
-          f"{fig['speedup_three']:.2f}x |")
-    print(f"| 3 flights, `batch --workers {a.workers} --split-s auto` ({fig['auto_split']}) | "
-          f"{fig['batch_three_auto_s']:.1f} | {fig['speedup_three_auto']:.2f}x |")
-    print(f"| long video, `analyze` in-process | {t_one:.1f} | - |")
-    print(f"| long video, batch, one task | {fig['batch_long_unsplit_s']:.1f} | 1.00x |")
-    print(f"| long video, batch, split ({fig['long_split']}) | {fig['batch_long_split_s']:.1f} | "
-          f"{fig['speedup_long_split']:.2f}x |")
+    print("| run | wall s | flights done at s | worker CPU s | cores busy | speed-up |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: |")
+
+    def row(name: str, wall: float, done: float | None, cpu_s: float, speed: str) -> None:
+        d = "-" if done is None else f"{done:.1f}"
+        print(f"| {name} | {wall:.1f} | {d} | {cpu_s:.1f} | {cpu_s / wall:.2f} | {speed} |")
+
+    if pin:
+        row("3 flights, sequential `analyze`, 1 core", pin[0], None, pin[1],
+            f"{pin[0] / t_seq:.2f}x")
+    row("3 flights, sequential `analyze`", t_seq, None, c_seq, "1.00x")
+    row(f"3 flights, `batch --workers {a.workers}`", fig["batch_three_s"],
+        fig["batch_three_flights_s"], fig["batch_three_cpu_s"], f"{fig['speedup_three']:.2f}x")
+    row(f"3 flights, `batch --workers {a.workers} --split-s auto` ({fig['auto_split']})",
+        fig["batch_three_auto_s"], fig["batch_three_auto_flights_s"],
+        fig["batch_three_auto_cpu_s"], f"{fig['speedup_three_auto']:.2f}x")
+    if pin:
+        row("long video, `analyze`, 1 core", pin[2], None, pin[3], "-")
+    row("long video, `analyze` in-process", t_one, None, c_one, "-")
+    row("long video, batch, one task", fig["batch_long_unsplit_s"],
+        fig["batch_long_unsplit_flights_s"], fig["batch_long_unsplit_cpu_s"], "1.00x")
+    row(f"long video, batch, split ({fig['long_split']})", fig["batch_long_split_s"],
+        fig["batch_long_split_flights_s"], fig["batch_long_split_cpu_s"],
+        f"{fig['speedup_long_split']:.2f}x")
+    if pin:
+        print(f"\nvs sequential analyze on 1 core: batch {fig['speedup_three_vs_1core']:.2f}x, "
+              f"batch --split-s auto {fig['speedup_three_auto_vs_1core']:.2f}x")
+    print(f"\npeak RSS: analyze in-process {fig['analyze_peak_rss_mb']:.0f} MB, "
+          f"largest worker {fig['worker_peak_rss_mb']:.0f} MB")
     if a.json:
         a.json.write_text(json.dumps(fig, indent=2) + "\n", encoding="utf-8")
     return 0

@@ -79,6 +79,8 @@ class BatchResult:
         What the batch ran on.
     elapsed_s : float
         Wall time.
+    flights_elapsed_s : float
+        Wall time until the last flight finished (the rest is field merges and batch outputs).
     """
 
     flights: tuple[FlightOutcome, ...]
@@ -86,6 +88,7 @@ class BatchResult:
     outputs: BatchOutputs
     cluster: ClusterInfo | None
     elapsed_s: float
+    flights_elapsed_s: float = 0.0
 
     @property
     def failed(self) -> tuple[FlightOutcome, ...]:
@@ -105,6 +108,7 @@ class BatchResult:
                         "season": list(f.season)} for f in self.fields],
             "report": str(self.outputs.report_html),
             "elapsed_s": round(self.elapsed_s, 2),
+            "flights_elapsed_s": round(self.flights_elapsed_s, 2),
             "cluster": None if self.cluster is None else {
                 "address": self.cluster.address, "local": self.cluster.local,
                 "workers": self.cluster.n_workers, "dashboard": self.cluster.dashboard},
@@ -291,6 +295,7 @@ def run_batch(
                 if on_flight:
                     on_flight(o)
                 notify()
+        t_flights = time.monotonic() - t0
         field_outcomes = []
         for name, fut in field_futures.items():
             try:
@@ -328,10 +333,12 @@ def run_batch(
         "split_s": split_s if split_s != "auto" else f"auto ({split_len or 0:.1f} s)",
         "finished_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "elapsed_s": round(elapsed, 2),
+        "flights_elapsed_s": round(t_flights, 2),
     }
     outputs = write_batch_outputs(out, flights_in_order, field_outcomes, meta=meta)
     return BatchResult(flights=flights_in_order, fields=tuple(field_outcomes), outputs=outputs,
-                       cluster=cluster, elapsed_s=time.monotonic() - t0)
+                       cluster=cluster, elapsed_s=time.monotonic() - t0,
+                       flights_elapsed_s=t_flights)
 
 
 def flight_key_prefix(o: FlightOutcome) -> str:

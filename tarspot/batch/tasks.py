@@ -157,12 +157,29 @@ def _worker_name() -> str:
 
 
 def _limit_threads() -> None:
-    """One worker = one core: keep OpenCV from spawning its own pool next to Dask's processes."""
+    """Keep a task inside its worker's thread budget (Dask's convention: a worker's nthreads).
+
+    Dask's nanny already sets OMP/MKL/OpenBLAS to one thread; OpenCV's pool and numba's parallel
+    LUT gather would otherwise each start one thread per core in every worker process, and N
+    single-threaded workers on N cores would run N² threads. Outside a Dask worker: no change.
+    """
+    try:
+        from distributed import get_worker
+
+        nthreads = int(get_worker().state.nthreads)
+    except (ImportError, ValueError, AttributeError):
+        return
     try:
         import cv2
 
-        cv2.setNumThreads(1)
+        cv2.setNumThreads(max(1, nthreads))
     except Exception:  # cv2 missing or odd build: nothing to limit
+        pass
+    try:
+        import numba
+
+        numba.set_num_threads(max(1, min(numba.get_num_threads(), nthreads)))
+    except Exception:  # numba missing or its threading layer refuses: leave it
         pass
 
 
