@@ -105,7 +105,7 @@ B = {"name": "B",
      "cells": [[2, 2, 20.0, 1.5, 2], [-4, 1, 25.0, 0.0, 1]]}
 
 
-def _write_flights(tmp: Path, *, die_once: bool = False) -> Path:
+def _write_flights(tmp: Path, *, die_once: bool = False, south: str = "south") -> Path:
     calls = tmp / "calls.txt"
     for name, doc in (("a", A), ("b", B)):
         d = dict(doc, calls=str(calls))
@@ -120,7 +120,7 @@ def _write_flights(tmp: Path, *, die_once: bool = False) -> Path:
         "id,video,log,field,date,camera\n"
         "fa,a.mp4,a.log,north,2026-06-12,hero8-linear\n"
         "fb,b.mp4,b.log,north,2026-06-12,\n"
-        "fc,c.mp4,c.log,south,2026-06-12,\n",
+        f"fc,c.mp4,c.log,{south},2026-06-12,\n",
         encoding="utf-8",
     )
     return m
@@ -214,6 +214,12 @@ def test_batch_failures_merges_and_rerun(client: Any, tmp_path: Path) -> None:
     assert {f.field: f.status for f in res2.fields}["north"] == "skipped"
     assert pd.read_csv(out / "season.csv").equals(season)
 
+    # nothing to do at all: no task is submitted, the batch outputs are rewritten
+    only_good = type(man)(path=man.path, flights=man.flights[:2])
+    res_ok = run_batch(only_good, out, client=client, flight_fn=FLIGHT_FN)
+    assert [o.status for o in res_ok.flights] == ["skipped", "skipped"]
+    assert sorted(_calls(tmp_path)) == ["A", "B"]
+
     # a partial flight (no completion record) is redone, the rest stays
     (out / "flights" / "fb" / "flight.json").unlink()
     res3 = run_batch(man, out, client=client, flight_fn=FLIGHT_FN)
@@ -304,10 +310,17 @@ def crashing_task(spec: Any, flight_dir: str, **kw: Any) -> Any:
 def test_a_crashed_task_is_reported_and_its_field_still_merged(client: Any, tmp_path: Path) -> None:
     from tarspot.batch.engine import run_batch
 
-    man = read_manifest(_write_flights(tmp_path), options_cls=FakeOptions)
+    evil = '<script>alert("x")</script> & co'
+    man = read_manifest(_write_flights(tmp_path, south=f'"{evil.replace(chr(34), chr(34) * 2)}"'),
+                        options_cls=FakeOptions)
+    assert man.flights[2].field == evil
     res = run_batch(man, tmp_path / "out", client=client, flight_fn=crashing_task)
     assert [o.status for o in res.flights] == ["done", "done", "failed"]
     assert res.flights[2].error == "task failed on the cluster: RuntimeError: worker exploded"
-    assert {f.field: f.status for f in res.fields} == {"north": "done", "south": "done"}
+    assert {f.field: f.status for f in res.fields} == {"north": "done", evil: "done"}
     season = pd.read_csv(tmp_path / "out" / "season.csv")
-    assert season.set_index("field").loc["south", "failed_flights"] == 1
+    assert season.set_index("field").loc[evil, "failed_flights"] == 1
+    # the field folder name is safe, and the index page escapes the name
+    assert (tmp_path / "out" / "fields" / "script-alert-x-script-co").is_dir()
+    html = (tmp_path / "out" / "report.html").read_text()
+    assert "<script>" not in html and "&lt;script&gt;alert(&quot;x&quot;)&lt;/script&gt; &amp; co" in html
