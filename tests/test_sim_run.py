@@ -372,3 +372,14 @@ def test_rigid6dof_conserves_momentum_and_matches_paper_near_hover() -> None:
     b = simulate(short("wind", 40.0, vehicle={"plant": "rigid6dof"})).metrics()
     for k in ("iae_true_x_m_s", "iae_true_y_m_s", "j_tau_theta_nm"):
         assert b[k] == pytest.approx(a[k], rel=0.02), k
+
+
+def test_scenario_waypoint_file_relative_to_scenario(tmp_path) -> None:
+    d = tmp_path / "mission"
+    d.mkdir()
+    (d / "wp.csv").write_text("north_m,east_m,alt_m\n4,0,3\n")
+    (d / "s.toml").write_text('base = "nominal"\n[trajectory]\nkind = "waypoints"\nfile = "wp.csv"\n')
+    sc = Scenario.load(d / "s.toml")
+    assert sc.trajectory.file == str(d / "wp.csv")
+    res = simulate(sc)
+    assert res.truth.north_m.max() == pytest.approx(4.0, abs=0.1)

@@ -237,6 +237,11 @@ def _resolve(spec: str | Path, *, depth: int) -> dict[str, Any]:
             )
         data = _read_toml(p)
         here = p.parent
+        traj = data.get("trajectory")
+        if isinstance(traj, dict) and isinstance(traj.get("file"), str) and traj["file"]:
+            f = Path(traj["file"])
+            if not f.is_absolute():  # waypoint files are relative to the scenario file
+                data = _deep_merge(data, {"trajectory": {"file": str(here / f)}})
     base = data.get("base")
     if base is not None:
         if not isinstance(base, str):
