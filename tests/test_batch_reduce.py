@@ -196,6 +196,14 @@ def test_batch_failures_merges_and_rerun(client: Any, tmp_path: Path) -> None:
     html = (out / "report.html").read_text()
     assert 'href="flights/fa/report.html"' in html and 'href="flights/fb/report.html"' in html
     assert "not a flight log" in html and "http" not in html.replace("http://www.w3.org", "")
+    import re
+    import xml.etree.ElementTree as ET
+
+    svgs = re.findall(r"<svg.*?</svg>", html, flags=re.S)
+    assert len(svgs) == 1  # one map: north on 2026-06-12 (south has no successful flight)
+    root = ET.fromstring(svgs[0])
+    ns = "{http://www.w3.org/2000/svg}"
+    assert len(root.findall(f"{ns}polygon")) == 3 and len(root.findall(f"{ns}circle")) == 3
     flights = pd.read_csv(out / "flights.csv")
     assert list(flights["status"]) == ["done", "done", "failed"]
     doc = json.loads((out / "batch.json").read_text())
