@@ -383,3 +383,25 @@ def test_scenario_waypoint_file_relative_to_scenario(tmp_path) -> None:
     assert sc.trajectory.file == str(d / "wp.csv")
     res = simulate(sc)
     assert res.truth.north_m.max() == pytest.approx(4.0, abs=0.1)
+
+
+def test_survey_along_track_yaw_turns_at_row_starts() -> None:
+    cfg = TrajectoryConfig(kind="survey", yaw_mode="along-track", field_length_m=30.0,
+                           field_width_m=15.0)  # fmt: skip
+    ref = build_reference(cfg, 0.01)
+    on = ref.on_row
+    heads = np.unique(np.round(np.degrees(np.abs(ref.yaw_rad[on]))))
+    assert set(heads) == {0.0, 180.0}
+    assert np.abs(ref.yaw_rate_rad_s).max() <= math.radians(cfg.yaw_rate_deg_s) + 1e-9
+    # the yaw reference is continuous (on the circle)
+    jumps = np.angle(np.exp(1j * np.diff(ref.yaw_rad)))
+    assert np.abs(jumps).max() < 0.01
+    sc = Scenario.load("nominal").with_overrides(
+        {"trajectory": {"kind": "survey", "yaw_mode": "along-track", "field_length_m": 30.0,
+                        "field_width_m": 15.0}, "duration_s": 70.0}
+    )  # fmt: skip
+    res = simulate(sc)
+    tr = res.truth[res.truth.on_row]
+    err = np.angle(np.exp(1j * (tr.yaw_rad - tr.ref_yaw_rad)))
+    assert np.degrees(np.abs(err)).max() < 3.0
+    assert res.metrics()["max_true_x_m"] < 0.5

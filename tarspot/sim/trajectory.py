@@ -93,6 +93,7 @@ class Hold:
     duration_s: float
     phase: int = PHASE_MISSION
     on_row: bool = False
+    yaw_rad: float | None = None
 
     def eval(self, tau: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         n = len(tau)
@@ -122,6 +123,7 @@ class Line:
     a_max: float
     phase: int = PHASE_MISSION
     on_row: bool = False
+    yaw_rad: float | None = None
 
     @property
     def length_m(self) -> float:
@@ -162,6 +164,38 @@ class Line:
         sd[down] = v / 2.0 * (1.0 - np.cos(w * td))
         sdd[down] = -v / 2.0 * w * np.sin(w * td)
         return a + s[:, None] * u, sd[:, None] * u, sdd[:, None] * u
+
+
+@dataclass(frozen=True)
+class YawTurn:
+    """Hover at ``point`` while the heading turns the short way from ``yaw0`` to ``yaw1``
+    (cosine profile, peak rate ``rate_max``)."""
+
+    point: tuple[float, float, float]
+    yaw0: float
+    yaw1: float
+    rate_max: float
+    phase: int = PHASE_MISSION
+    on_row: bool = False
+
+    @property
+    def delta(self) -> float:
+        return (self.yaw1 - self.yaw0 + math.pi) % (2.0 * math.pi) - math.pi
+
+    @property
+    def duration_s(self) -> float:
+        return max(math.pi * abs(self.delta) / (2.0 * self.rate_max), 0.5)
+
+    def eval(self, tau: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        return Hold(self.point, self.duration_s).eval(tau)
+
+    def eval_yaw(self, tau: FloatArray) -> tuple[FloatArray, FloatArray]:
+        d = self.duration_s
+        t = np.clip(np.asarray(tau, float), 0.0, d)
+        w = math.pi / d
+        yaw = self.yaw0 + self.delta / 2.0 * (1.0 - np.cos(w * t))
+        rate = self.delta / 2.0 * w * np.sin(w * t)
+        return yaw, rate
 
 
 @dataclass(frozen=True)
@@ -224,8 +258,23 @@ def sample(
         p, _, _ = last.eval(np.array([last.duration_s]))
         pos[after] = p[0]
     yaw = np.full(n, yaw_rad)
+    yaw_rate = np.zeros(n)
+    current = yaw_rad
+    for i, leg in enumerate(legs):
+        sel = idx == i
+        if isinstance(leg, YawTurn):
+            if sel.any():
+                yaw[sel], yaw_rate[sel] = leg.eval_yaw(t[sel] - starts[i])
+            current = leg.yaw0 + leg.delta
+            continue
+        fixed = getattr(leg, "yaw_rad", None)
+        if fixed is not None:
+            current = fixed
+        yaw[sel] = current
+    yaw[after] = current
+    yaw = (yaw + math.pi) % (2.0 * math.pi) - math.pi
     return Reference(
-        t_s=t, pos=pos, vel=vel, acc=acc, yaw_rad=yaw, yaw_rate_rad_s=np.zeros(n),
+        t_s=t, pos=pos, vel=vel, acc=acc, yaw_rad=yaw, yaw_rate_rad_s=yaw_rate,
         phase=phase, leg=leg_idx, on_row=on_row, info=dict(info or {}, mission_s=total),
     )  # fmt: skip
 
@@ -266,6 +315,8 @@ class TrajectoryConfig:
     hover_s: float = 3.0
     transit_speed_m_s: float = 3.0
     yaw_deg: float | None = None
+    yaw_mode: str = "fixed"
+    yaw_rate_deg_s: float = 45.0
 
     def __post_init__(self) -> None:
         if self.kind not in ("circle", "survey", "waypoints"):
@@ -281,6 +332,12 @@ class TrajectoryConfig:
             raise InputError("trajectory.side_overlap must be within 0..0.95")
         if not 1.0 < self.hfov_deg < 179.0:
             raise InputError("trajectory.hfov_deg must be within 1..179")
+        if self.yaw_mode not in ("fixed", "along-track"):
+            raise InputError(
+                f"trajectory.yaw_mode: unknown value {self.yaw_mode!r} (expected fixed, along-track)"
+            )
+        if not self.yaw_rate_deg_s > 0:
+            raise InputError("trajectory.yaw_rate_deg_s must be > 0")
         if self.kind == "waypoints" and not self.file:
             raise InputError("trajectory.file: a waypoint CSV is required for kind = 'waypoints'")
 
@@ -347,17 +404,30 @@ def survey_rows(cfg: TrajectoryConfig) -> list[tuple[tuple[float, float], tuple[
     return rows
 
 
+def _row_yaw(row: tuple[tuple[float, float], tuple[float, float]]) -> float:
+    (n0, e0), (n1, e1) = row
+    return math.atan2(e1 - e0, n1 - n0)
+
+
 def survey_legs(cfg: TrajectoryConfig, home: tuple[float, float] = (0.0, 0.0)) -> list[Leg]:
     h = cfg.altitude_m
     rows = survey_rows(cfg)
     climb_pt = (home[0], home[1], h)
     mission: list[Leg] = []
     cur = climb_pt
+    along = cfg.yaw_mode == "along-track"
+    rate = math.radians(cfg.yaw_rate_deg_s)
+    heading = _row_yaw(rows[0]) if along else None
     for a, b in rows:
         pa = (a[0], a[1], h)
         pb = (b[0], b[1], h)
         mission.append(Line(cur, pa, cfg.transit_speed_m_s, cfg.accel_m_s2))
-        mission.append(Line(pa, pb, cfg.speed_m_s, cfg.accel_m_s2, on_row=True))
+        if along and heading is not None:
+            new = _row_yaw((a, b))
+            if abs((new - heading + math.pi) % (2 * math.pi) - math.pi) > 1e-6:
+                mission.append(YawTurn(pa, heading, new, rate))
+            heading = new
+        mission.append(Line(pa, pb, cfg.speed_m_s, cfg.accel_m_s2, on_row=True, yaw_rad=heading))
         cur = pb
     mission.append(Line(cur, climb_pt, cfg.transit_speed_m_s, cfg.accel_m_s2))
     return _takeoff_land(
@@ -453,8 +523,11 @@ def build_reference(
         yaw = 0.0
     elif cfg.kind == "survey":
         legs = survey_legs(cfg, home)
-        yaw = math.radians(cfg.row_heading_deg)
-        yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2  # rows flown both ways, nose fixed
+        if cfg.yaw_mode == "along-track":  # nose along each row (turns at row starts)
+            yaw = _row_yaw(survey_rows(cfg)[0])
+        else:  # rows flown both ways, nose fixed along the row axis
+            yaw = math.radians(cfg.row_heading_deg)
+            yaw = (yaw + math.pi / 2) % math.pi - math.pi / 2
         info.update(row_spacing_m=cfg.row_spacing_m(), rows=len(survey_rows(cfg)))
     else:
         legs = waypoint_legs(cfg, origin=origin, home=home)
