@@ -26,6 +26,7 @@ against ``cv2.fisheye.projectPoints`` / ``cv2.projectPoints`` as an independent 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -415,6 +416,7 @@ class Camera:
 # ---------------------------------------------------------------------- lens maths
 
 
+@functools.lru_cache(maxsize=64)
 def _fisheye_theta_max(dist: tuple[float, ...]) -> float:
     """First angle in (0, pi) where d(theta_d)/d(theta) reaches zero, else just under pi."""
     k1, k2, k3, k4 = dist

@@ -535,6 +535,7 @@ _SALT_DISEASE = 61
 _SALT_CLOUD = 71
 _CELL_M = 4.0  # weeds / residue are generated per 4 m x 4 m cell
 _NOISE_N = 1024
+_SHADE_SIGMA_M = 0.12  # under-canopy ambient shade blur
 
 
 class Field:
@@ -557,6 +558,7 @@ class Field:
         self.cache_tiles = int(cache_tiles)
         self._tiles: OrderedDict[tuple[int, int, float], Raster] = OrderedDict()
         self._noise_tables: dict[int, NDArray[np.float32]] = {}
+        self._smooth_tables: dict[tuple[int, int], NDArray[np.float32]] = {}
         lay = self.config.layout
         az = math.radians(lay.row_azimuth_deg)
         self._along = np.array([math.cos(az), math.sin(az)])  # (north, east) unit along rows
@@ -727,22 +729,31 @@ class Field:
         labels: bool = False,
     ) -> Raster:
         """Rasterise the window ``[north0, north0 + ny*texel) x [east0, east0 + nx*texel)``."""
-        pad = int(math.ceil(0.45 / texel_m))  # room for the under-canopy shade blur (3 sigma)
+        pad = int(math.ceil(3 * _SHADE_SIGMA_M / texel_m)) + 1  # room for the shade blur (3 sigma)
         n0, e0 = north0_m - pad * texel_m, east0_m - pad * texel_m
         py, px = ny + 2 * pad, nx + 2 * pad
         canopy_id, table = self._draw_canopy(n0, e0, py, px, texel_m)
-        rgba, cls, pid = self._colour_canopy(canopy_id, table, n0, e0, texel_m)
-        soil, soil_cls = self._soil(n0, e0, py, px, texel_m, rgba[..., 3])
+        # ambient shade under the canopy needs the coverage around the window (the pad); colours
+        # and soil are only computed inside it
+        sigma = _SHADE_SIGMA_M / texel_m
+        k = 2 * int(math.ceil(3 * sigma)) + 1
+        cover_full = cv2.GaussianBlur(
+            (canopy_id > 0).astype(np.float32), (k, k), sigmaX=sigma, sigmaY=sigma,
+            borderType=cv2.BORDER_REFLECT,
+        )  # fmt: skip
         sl = (slice(pad, pad + ny), slice(pad, pad + nx))
+        ids = np.ascontiguousarray(canopy_id[sl])
+        rgba, cls, pid = self._colour_canopy(ids, table, north0_m, east0_m, texel_m)
+        soil, soil_cls = self._soil(north0_m, east0_m, ny, nx, texel_m, cover_full[sl])
         return Raster(
             north0_m=north0_m,
             east0_m=east0_m,
             texel_m=texel_m,
-            canopy_rgba=np.ascontiguousarray(rgba[sl]),
-            soil_rgb=np.ascontiguousarray(soil[sl]),
-            canopy_class=np.ascontiguousarray(cls[sl]) if labels else None,
-            plant_id=np.ascontiguousarray(pid[sl]) if labels else None,
-            soil_class=np.ascontiguousarray(soil_cls[sl]) if labels else None,
+            canopy_rgba=rgba,
+            soil_rgb=soil,
+            canopy_class=cls if labels else None,
+            plant_id=pid if labels else None,
+            soil_class=soil_cls if labels else None,
         )
 
     def _plants_in_window(
@@ -946,7 +957,7 @@ class Field:
         return rgba, cls, pid
 
     def _soil(
-        self, n0: float, e0: float, ny: int, nx: int, texel: float, canopy_alpha: NDArray[np.uint8]
+        self, n0: float, e0: float, ny: int, nx: int, texel: float, cover: NDArray[Any]
     ) -> tuple[NDArray[np.uint8], NDArray[np.uint8]]:
         soil_cfg = self.config.soil
         seed = self.seed
@@ -957,7 +968,7 @@ class Field:
         base = (base * (1 - 0.25 * wet) + grey * 0.25 * wet) * (1 - 0.42 * wet)
         big = value_noise(n0, e0, ny, nx, texel, 6.0, seed, _SALT_SOIL)
         mid = value_noise(n0, e0, ny, nx, texel, 0.6, seed, _SALT_SOIL + 1)
-        fine = value_noise(n0, e0, ny, nx, texel, 0.05, seed, _SALT_SOIL + 2)
+        fine = self._fine_noise(n0, e0, ny, nx, texel, _SALT_SOIL + 2)
         rough = soil_cfg.roughness
         light = 1 + 0.10 * big + np.float32(0.08 * rough) * mid + np.float32(0.12 * rough) * fine
         # drier crust patches are lighter and yellower
@@ -966,13 +977,32 @@ class Field:
         cls = np.zeros((ny, nx), np.uint8)
         self._draw_residue_and_weeds(soil, cls, n0, e0, texel)
         # ambient shade under the canopy: soil between closed rows sits in shadow
-        a = canopy_alpha.astype(np.float32) / 255.0
-        sigma = 0.12 / texel
-        cover = cv2.GaussianBlur(
-            a, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT
-        )
         soil *= (1.0 - 0.55 * cover)[..., None]
         return np.clip(soil, 0, 255).astype(np.uint8), cls
+
+    def _fine_noise(
+        self, n0: float, e0: float, ny: int, nx: int, texel: float, salt: int
+    ) -> NDArray[np.float32]:
+        """Clod-scale (5 cm) noise in about [-1, 1]: a smoothed periodic texel table.
+
+        Periodic every 1024 texels (~9 m at 9 mm), invisible at this feature size, and ~10x
+        cheaper than lattice noise at 5 cm.
+        """
+        key = (salt, round(texel * 1e6))
+        table = self._smooth_tables.get(key)
+        if table is None:
+            raw = self._texel_noise(0.0, 0.0, _NOISE_N, _NOISE_N, texel, salt).astype(np.float32)
+            sigma = max(0.05 / texel / 2.0, 0.5)
+            r = int(math.ceil(3 * sigma))
+            wrapped = np.pad(raw, r, mode="wrap")
+            sm = cv2.GaussianBlur(wrapped, (2 * r + 1, 2 * r + 1), sigmaX=sigma, sigmaY=sigma)
+            sm = sm[r:-r, r:-r]
+            table = ((sm - sm.mean()) / (3.0 * sm.std() + 1e-9)).astype(np.float32)
+            self._smooth_tables[key] = table
+        iy = (int(math.floor(n0 / texel + 0.5)) + np.arange(ny)) % _NOISE_N
+        ix = (int(math.floor(e0 / texel + 0.5)) + np.arange(nx)) % _NOISE_N
+        out: NDArray[np.float32] = table[np.ix_(iy, ix)]
+        return out
 
     def _items_in_window(
         self, n0: float, e0: float, n1: float, e1: float, reach: float

@@ -157,16 +157,37 @@ class Trajectory:
 def _compose(
     canopy: NDArray[np.uint8],
     soil: NDArray[np.uint8],
-    shade: NDArray[np.float32],
+    shade_c: NDArray[np.float32],
+    step: int,
     wb: NDArray[np.float32],
 ) -> NDArray[np.uint8]:  # pragma: no cover - compiled
-    """``(canopy over soil by alpha) * shade * white balance`` -> uint8 RGB, one fused pass."""
+    """``(canopy over soil by alpha) * shade * white balance`` -> uint8 RGB, one fused pass.
+
+    ``shade_c`` is the brightness on a coarse grid (node (i, j) at pixel (i*step, j*step)),
+    interpolated bilinearly here.
+    """
     h, w = soil.shape[0], soil.shape[1]
+    gh, gw = shade_c.shape[0], shade_c.shape[1]
+    inv = np.float32(1.0 / step)
+    ix0 = np.empty(w, np.int64)
+    ix1 = np.empty(w, np.int64)
+    fxs = np.empty(w, np.float32)
+    for x in range(w):
+        gx = x * inv
+        i = min(int(gx), gw - 2) if gw > 1 else 0
+        ix0[x] = i
+        ix1[x] = i + 1 if gw > 1 else 0
+        fxs[x] = min(gx - i, np.float32(1.0)) if gw > 1 else np.float32(0.0)
     out = np.empty((h, w, 3), np.uint8)
     for y in numba.prange(h):
+        gy = y * inv
+        iy = min(int(gy), gh - 2) if gh > 1 else 0
+        fy = min(gy - iy, np.float32(1.0)) if gh > 1 else np.float32(0.0)
+        iy1 = iy + 1 if gh > 1 else 0
+        row = shade_c[iy] * (1 - fy) + shade_c[iy1] * fy
         for x in range(w):
+            g = row[ix0[x]] * (1 - fxs[x]) + row[ix1[x]] * fxs[x]
             a = canopy[y, x, 3] * np.float32(1.0 / 255.0)
-            g = shade[y, x]
             for c in range(3):
                 v = (soil[y, x, c] + (canopy[y, x, c] - np.float32(soil[y, x, c])) * a) * g * wb[c]
                 v = v + np.float32(0.5)
@@ -264,9 +285,10 @@ class SurveyRenderer:
         rng = np.random.default_rng([seed, 7])
         if self.noise_sigma > 0:
             bank = rng.normal(0.0, self.noise_sigma, (h + 64, w + 64, 3))
-            self._noise = np.clip(np.round(bank), -127, 127).astype(np.int16)
-        else:
-            self._noise = np.zeros((1, 1, 3), np.int16)
+            q = np.clip(np.round(bank), -127, 127)
+            # two saturating uint8 banks: img + pos - neg, no int16 round trip per frame
+            self._noise_pos = np.maximum(q, 0).astype(np.uint8)
+            self._noise_neg = np.maximum(-q, 0).astype(np.uint8)
         self._rng = np.random.default_rng([seed, 8])
         il = field.config.illumination
         self._sun = (
@@ -351,13 +373,15 @@ class SurveyRenderer:
         n0: float,
         e0: float,
     ) -> tuple[Any, Any]:
-        my = np.where(valid, (n - n0) / self.texel - 0.5, -1e5).astype(np.float32)
         mx = np.where(valid, (e - e0) / self.texel - 0.5, -1e5).astype(np.float32)
+        my = np.where(valid, (n - n0) / self.texel - 0.5, -1e5).astype(np.float32)
         size = (self.cam.width, self.cam.height)
         flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        # (single-channel warps: the two-channel path of warpAffine is several times slower)
+        # an invalid coarse node poisons its neighbourhood, which then samples outside the
+        # mosaic (border value)
         fx = cv2.warpAffine(mx, self.up, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
         fy = cv2.warpAffine(my, self.up, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
-        # an invalid coarse node poisons its neighbourhood: keep those pixels outside the mosaic
         return fx, fy
 
     def image_motion_px(self, t_sim: float) -> tuple[float, float]:
@@ -440,10 +464,12 @@ class SurveyRenderer:
             can = np.zeros((h, w, 4), np.uint8)
         # illumination: sun, moving cloud shadows (evaluated on the coarse ground map), white balance
         il = self.field.config.illumination
-        shade_c = np.full(sn.shape, self._sun * il.exposure, np.float64)
+        # clouds are tens of metres across: a grid 4x coarser than the ray maps is plenty
+        gs, ge_, gv = sn[::4, ::4], se[::4, ::4], svalid[::4, ::4]
+        shade_c = np.full(gs.shape, self._sun * il.exposure, np.float64)
         if il.cloud_cover > 0 and il.cloud_shadow > 0:
-            qn = np.where(svalid, sn, p["north_m"][:, None]) - self._cloud_v[0] * t_sim
-            qe = np.where(svalid, se, p["east_m"][:, None]) - self._cloud_v[1] * t_sim
+            qn = np.where(gv, gs, p["north_m"][::4, None]) - self._cloud_v[0] * t_sim
+            qe = np.where(gv, ge_, p["east_m"][::4, None]) - self._cloud_v[1] * t_sim
             c = 0.65 * value_noise_points(qn, qe, il.cloud_scale_m, self.field.seed, _SALT_CLOUD)
             c += 0.35 * value_noise_points(
                 qn, qe, il.cloud_scale_m / 3.1, self.field.seed, _SALT_CLOUD + 1
@@ -458,14 +484,13 @@ class SurveyRenderer:
             + drift
             * np.array([math.sin(0.21 * t_video), 0.0, math.sin(0.17 * t_video + 1.3)], np.float32)
         )
-        shade: Any = cv2.warpAffine(
-            shade_c.astype(np.float32),
-            self.up,
-            (w, h),
-            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-            borderMode=cv2.BORDER_REPLICATE,
+        img = _compose(
+            can,
+            img,
+            np.ascontiguousarray(shade_c, np.float32),
+            4 * self.step,
+            wb.astype(np.float32),
         )
-        img = _compose(can, img, shade, wb.astype(np.float32))
         # motion blur (after the smooth gain, which commutes with it to first order), then noise
         blur_px = 0.0
         if self.motion_blur:
@@ -475,7 +500,8 @@ class SurveyRenderer:
                 img = cv2.filter2D(img, -1, _motion_kernel(du, dv), borderType=cv2.BORDER_REFLECT)
         if self.noise_sigma > 0:
             oy, ox = (int(x) for x in self._rng.integers(0, 64, 2))
-            img = cv2.add(img, self._noise[oy : oy + h, ox : ox + w], dtype=cv2.CV_8U)
+            img = cv2.add(img, self._noise_pos[oy : oy + h, ox : ox + w])
+            img = cv2.subtract(img, self._noise_neg[oy : oy + h, ox : ox + w])
         out = img
         inside = self.field.contains(sn[svalid], se[svalid])
         over = float(inside.mean()) if inside.size else 0.0
@@ -621,7 +647,7 @@ def _choose_texel(
     flying = agl[agl > 1.0]
     h = float(np.median(flying)) if len(flying) else 5.0
     gsd = h / cam.fx
-    texel = float(np.clip(0.8 * gsd, 0.003, 0.06))
+    texel = float(np.clip(gsd, 0.003, 0.06))
     return round(texel * 2000) / 2000  # 0.5 mm steps: stable cache keys
 
 
@@ -693,7 +719,7 @@ def render_survey(
     rolling_shutter, motion_blur, noise_sigma
         Sensor effects (readout time from the camera profile).
     texel_m : float, optional
-        Field raster resolution (default: 0.8 x the nadir GSD at the median flight height).
+        Field raster resolution (default: the nadir GSD at the median flight height).
     crf, preset : encoder settings; tz_offset_min: camera time zone (creation_time quirk);
     gps_lock_s : camera GPS acquires lock this long after the recording starts.
     overwrite : bool
