@@ -128,6 +128,25 @@ def pinned_baseline(warm: Path, short: Path, long: Path, runs: Path) -> list[flo
     return out
 
 
+def cli_runs(short: Path, manifest: Path, runs: Path, workers: int) -> tuple[float, float]:
+    """What a user types: a shell loop of three ``tarspot analyze`` vs one ``tarspot batch``
+    (each command pays its own start-up: imports, LUT, and for batch the LocalCluster)."""
+    import subprocess
+
+    tarspot = [sys.executable, "-m", "tarspot", "-q"]
+    t0 = time.perf_counter()
+    for i in (1, 2, 3):
+        subprocess.run([*tarspot, "analyze", str(short / "flight.mp4"), str(short / "flight.bin"),
+                        "--out", str(runs / "cli_seq" / f"f{i}"), "--overwrite", "--no-resume",
+                        "--sync", "manual", "--time-offset", "5.0"], check=True,
+                       capture_output=True)
+    t1 = time.perf_counter()
+    subprocess.run([*tarspot, "batch", str(manifest), "--workers", str(workers), "--out",
+                    str(runs / "cli_batch"), "--overwrite", "--no-dashboard"], check=True,
+                   capture_output=True)
+    return t1 - t0, time.perf_counter() - t1
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/tarspot-bench-batch"))
@@ -166,7 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     t_one, c_one, _ = cpu_timed(lambda: analyze(long / "flight.mp4", long / "flight.bin",
                                                 opts(runs / "seq_long")), _proc_cpu)
     pin = pinned_baseline(warm, short, long, runs) if hasattr(os, "sched_setaffinity") else None
-    fig: dict[str, Any] = {"pinned_1core": pin, "flight_s": a.duration, "long_s": a.long, "size": f"{w}x{h}",
+    cli_seq, cli_batch = cli_runs(short, root / "three.csv", runs, a.workers)
+    fig: dict[str, Any] = {"cli_seq_s": cli_seq, "cli_batch_s": cli_batch, "pinned_1core": pin, "flight_s": a.duration, "long_s": a.long, "size": f"{w}x{h}",
                            "workers": a.workers, "seq_three_s": t_seq, "seq_three_cpu_s": c_seq,
                            "analyze_long_s": t_one, "analyze_long_cpu_s": c_one,
                            "analyze_peak_rss_mb": _proc_cpu()[1]}
@@ -232,6 +252,8 @@ def main(argv: list[str] | None = None) -> int:
     row(f"long video, batch, split ({fig['long_split']})", fig["batch_long_split_s"],
         fig["batch_long_split_flights_s"], fig["batch_long_split_cpu_s"],
         f"{fig['speedup_long_split']:.2f}x")
+    print(f"\ncommands: 3 x `tarspot analyze` {cli_seq:.1f} s, `tarspot batch --workers "
+          f"{a.workers}` {cli_batch:.1f} s (start-up included): {cli_seq / cli_batch:.2f}x")
     if pin:
         print(f"\nvs sequential analyze on 1 core: batch {fig['speedup_three_vs_1core']:.2f}x, "
               f"batch --split-s auto {fig['speedup_three_auto_vs_1core']:.2f}x")
