@@ -833,7 +833,11 @@ class Field:
         front = sev[:, None] * nl * 1.25 - lvl[None, :]
         dry = np.clip(front / (0.35 * nl) + 0.15 * (u(4) - 0.5), 0.0, 1.0) * (sev[:, None] > 0)
         # colours
-        shade = (0.7 + 0.3 * rel[None, :]) * (0.88 + 0.22 * u(5))
+        # lower leaves sit in the canopy's shade; a leaf sloping toward the sun is lit more
+        il = self.config.illumination
+        sun_az, sun_el = math.radians(il.sun_azimuth_deg), math.radians(il.sun_elevation_deg)
+        facing = 1.0 + 0.15 * math.cos(sun_el) * np.cos(azim - sun_az)
+        shade = (0.7 + 0.3 * rel[None, :]) * (0.88 + 0.22 * u(5)) * facing
         g_lab = np.stack(
             [
                 (46 + 10 * u(6) + 6 * rel[None, :]),
@@ -977,7 +981,9 @@ class Field:
         cls = np.zeros((ny, nx), np.uint8)
         self._draw_residue_and_weeds(soil, cls, n0, e0, texel)
         # ambient shade under the canopy: soil between closed rows sits in shadow
-        soil *= (1.0 - 0.55 * cover)[..., None]
+        # a low sun leaves the soil between the rows darker
+        el = math.radians(self.config.illumination.sun_elevation_deg)
+        soil *= (1.0 - (0.42 + 0.25 * math.cos(el)) * cover)[..., None]
         return np.clip(soil, 0, 255).astype(np.uint8), cls
 
     def _fine_noise(
