@@ -44,6 +44,8 @@ def evaluate(out_dir: str | Path, truth_path: str | Path, *, radius_m: float = 1
 
     d_t = nearest(tn[seen], te[seen], sn, se)
     d_s = nearest(sn, se, tn, te)
+    conf = np.array([f["properties"].get("status") == "confirmed" for f in sus], bool)
+    d_tc = nearest(tn[seen], te[seen], sn[conf], se[conf])
     grid = json.loads((out / "grid.geojson").read_text())["features"]
     infected_true, infected_pred = [], []
     for f in grid:
@@ -62,6 +64,9 @@ def evaluate(out_dir: str | Path, truth_path: str | Path, *, radius_m: float = 1
         "suspects": len(sus),
         "plant_recall": float(np.mean(d_t <= radius_m)) if len(d_t) else float("nan"),
         "suspect_precision": float(np.mean(d_s <= radius_m)) if len(d_s) else float("nan"),
+        "confirmed": int(conf.sum()),
+        "confirmed_recall": float(np.mean(d_tc <= radius_m)) if len(d_tc) else float("nan"),
+        "confirmed_precision": float(np.mean(d_s[conf] <= radius_m)) if conf.any() else float("nan"),
         "median_error_m": float(np.median(d_t[np.isfinite(d_t)])) if np.isfinite(d_t).any() else float("nan"),
         "cells_scored": int(len(it)),
         "cells_true": int(it.sum()),

@@ -81,6 +81,7 @@ SUSPECT_COLUMNS: tuple[str, ...] = (
     "score_max",
     "score_mean",
     "area_m2_max",
+    "dry_m2_per_look",
     "best_frame",
     "best_t_video_s",
     "first_t_log_s",
@@ -640,9 +641,10 @@ class ClusterOptions:
     two detection times: GNSS error is mostly a slowly varying bias (correlation time
     ``gps_corr_s``), so two looks a second apart share it while looks on another pass do not
     (notes/georef.md §3). ``gps_sigma_m`` is the per-axis GNSS σ used in the budget. Suspects seen
-    in at least ``min_frames`` frames, and in at least ``min_hit_frac`` of the analysed frames
-    that looked at them (when looks are known), are ``confirmed``; others ``tentative``. A real
-    dry leaf shows up in most looks; glare and colour noise depend on the view and do not.
+    in at least ``min_frames`` frames, in at least ``min_hit_frac`` of the analysed frames that
+    looked at them (when looks are known), and with a largest blob of at least ``min_area_m2``
+    are ``confirmed``; others ``tentative``. A real dry leaf shows up in most looks and as one
+    sizeable blob; colour noise (sunlit soil between leaves) comes as scattered small specks.
     """
 
     k_sigma: float = 2.45
@@ -650,6 +652,7 @@ class ClusterOptions:
     min_link_m: float = 0.3
     min_frames: int = 2
     min_hit_frac: float = 0.3
+    min_area_m2: float = 0.01
     gps_sigma_m: float = 1.27
     gps_corr_s: float = 60.0
     max_extent_m: float = 5.0
@@ -790,8 +793,9 @@ def aggregate(
     Position: inverse-variance weighted mean (w = 1/σ²). ``spread_m``: weighted RMS distance of the
     members from that mean. ``sigma_m`` = sqrt(σ_typ² + spread²) with σ_typ = sqrt(n / Σw): the
     members' errors are mostly a shared GPS bias, so averaging does not shrink them by √n.
-    ``best_frame``: the member maximising score × cos²(off-nadir) × sharpness. Sorted by
-    ``score_max`` descending; ``suspect_id`` 1..N in that order.
+    ``best_frame``: the member maximising score × cos²(off-nadir) × sharpness.
+    ``dry_m2_per_look``: the members' blob area summed per frame, averaged over frames. Sorted
+    confirmed first, then by ``dry_m2_per_look``; ``suspect_id`` 1..N in that order.
     """
     options = options or ClusterOptions()
     if len(detections) == 0:
@@ -830,6 +834,7 @@ def aggregate(
             "score_max": g["score"].max(),
             "score_mean": g["score"].mean(),
             "area_m2_max": g["area_m2"].max(),
+            "dry_m2_per_look": g["area_m2"].sum() / g["frame_index"].nunique(),
             "best_frame": d.loc[best_idx.to_numpy(), "frame_index"].to_numpy(),
             "best_t_video_s": d.loc[best_idx.to_numpy(), "t_video_s"].to_numpy(),
             "first_t_log_s": g["t_log_s"].min(),
@@ -845,8 +850,14 @@ def aggregate(
         out["n_looks"] = out["n_frames"]
         out["hit_frac"] = np.nan
     consistent = ~(out["hit_frac"] < options.min_hit_frac)
-    out["status"] = np.where((out["n_frames"] >= options.min_frames) & consistent, "confirmed", "tentative")
-    out = out.sort_values(["score_max", "n_hits"], ascending=[False, False], kind="stable")
+    big = out["area_m2_max"] >= options.min_area_m2
+    ok = (out["n_frames"] >= options.min_frames) & consistent & big
+    out["status"] = np.where(ok, "confirmed", "tentative")
+    # priority: confirmed first, then by the dry area seen per look (a large, repeatedly seen
+    # dry patch before a speck); score_max does not separate dry leaves from soil specks
+    out["_c"] = ok.astype(int)
+    out = out.sort_values(["_c", "dry_m2_per_look", "score_max"], ascending=False, kind="stable")
+    out = out.drop(columns="_c")
     out = out.reset_index(drop=True)
     out["suspect_id"] = np.arange(1, len(out) + 1, dtype=np.int64)
     n = out["north_m"].to_numpy(float)
