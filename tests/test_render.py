@@ -297,3 +297,21 @@ def test_bad_inputs(small_field: Field, tmp_path: Path) -> None:
     with pytest.raises(InputError, match="crop.leaf_width_m"):
         render_survey(sim, tmp_path / "e.mp4", field=bad)
     assert isinstance(FieldConfig.load("small"), FieldConfig)
+
+
+def test_chapters_and_wide_lens(small_field: Field, tmp_path: Path) -> None:
+    """GoPro chaptering through the writer; the reader joins chapters on one timeline."""
+    from tarspot.video.reader import open_video
+
+    sim = _over_patch(small_field, duration=3.0)
+    first = tmp_path / "GH010007.MP4"
+    s = render_survey(
+        sim, first, field=small_field, camera="hero8-wide", resolution="180p", chapter_s=1.0,
+        duration_s=2.5,
+    )  # fmt: skip
+    assert [p.name for p in s.video_paths] == ["GH010007.MP4", "GH020007.MP4", "GH030007.MP4"]
+    video = open_video(first)
+    times = [f.t_s for f in video.frames()]
+    assert len(times) == s.n_frames
+    np.testing.assert_allclose(np.diff(times), 1001 / 30000, atol=2e-3)
+    assert s.camera == "hero8-wide"
