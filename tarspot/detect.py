@@ -781,6 +781,13 @@ def count_looks(north_m: np.ndarray, east_m: np.ndarray, looks: Sequence[Look]) 
     return out
 
 
+def view_quality(area_m2: Any, off_nadir_rad: Any, sharpness: Any) -> np.ndarray:
+    """How good a view of a blob is for a thumbnail: big, near nadir, sharp (area·cos²θ·sharpness)."""
+    s = np.asarray(sharpness, float)
+    s = np.where(np.isfinite(s), s, 1.0)
+    return np.asarray(area_m2, float) * np.cos(np.asarray(off_nadir_rad, float)) ** 2 * s
+
+
 def aggregate(
     detections: pd.DataFrame,
     *,
@@ -793,7 +800,7 @@ def aggregate(
     Position: inverse-variance weighted mean (w = 1/σ²). ``spread_m``: weighted RMS distance of the
     members from that mean. ``sigma_m`` = sqrt(σ_typ² + spread²) with σ_typ = sqrt(n / Σw): the
     members' errors are mostly a shared GPS bias, so averaging does not shrink them by √n.
-    ``best_frame``: the member maximising score × cos²(off-nadir) × sharpness.
+    ``best_frame``: the member maximising :func:`view_quality` (area × cos²(off-nadir) × sharpness).
     ``dry_m2_per_look``: the members' blob area summed per frame, averaged over frames. Sorted
     confirmed first, then by ``dry_m2_per_look``; ``suspect_id`` 1..N in that order.
     """
@@ -807,7 +814,7 @@ def aggregate(
     w = 1.0 / sig**2
     sharp = d["sharpness"].to_numpy(float) if "sharpness" in d else np.ones(len(d))
     sharp = np.where(np.isfinite(sharp), sharp, 1.0)
-    quality = d["score"].to_numpy(float) * np.cos(d["off_nadir_rad"].to_numpy(float)) ** 2 * sharp
+    quality = view_quality(d["area_m2"], d["off_nadir_rad"], sharp)
     work = pd.DataFrame(
         {
             "lab": lab,

@@ -663,9 +663,9 @@ def analyze(
             row["n_detections"] = len(det)
             rec.update(det=det, cells=cells, footprint=fp)
             if len(det) and opts.thumbnails:
-                qual = det["score"] * np.cos(det["off_nadir_rad"]) ** 2 * (ratio if math.isfinite(ratio) else 1.0)
-                for k in np.argsort(-qual.to_numpy())[:3]:
-                    item = (float(qual.iloc[k]), int(det["frame_index"].iloc[k]), int(det["blob"].iloc[k]),
+                qual = D.view_quality(det["area_m2"], det["off_nadir_rad"], np.full(len(det), ratio))
+                for k in np.argsort(-qual)[:3]:
+                    item = (float(qual[k]), int(det["frame_index"].iloc[k]), int(det["blob"].iloc[k]),
                             crop_thumbnail(fr.image, det.iloc[k]))
                     rec["thumbs"].append(item)
                     _push_thumb(thumbs, item, opts.thumbnails * 4)
