@@ -113,7 +113,10 @@ def test_rk4_substeps_agree() -> None:
         assert ma[k] == pytest.approx(mb[k], rel=0.03, abs=0.01), k
     diff = np.abs(a.truth[["north_m", "east_m", "down_m"]].to_numpy()
                   - b.truth[["north_m", "east_m", "down_m"]].to_numpy())  # fmt: skip
-    assert diff.max() < 0.01
+    # lift-off in the wind differs by ~2 cm: ground contact is resolved once per period
+    airborne = a.truth.t_s.to_numpy() > 5.0
+    assert diff[airborne].max() < 0.005
+    assert diff.max() < 0.05
 
 
 def test_bs_beats_pd_on_iae_z_under_matched() -> None:

@@ -119,8 +119,15 @@ def kf_predict(kx, kp, acc, dt, ep):  # type: ignore[no-untyped-def]
 @numba.njit(cache=True)
 def kf_update(kx, kp, axis, row, z, r):  # type: ignore[no-untyped-def]
     """Scalar update of ``axis`` with measurement of state ``row`` (0 pos, 1 vel)."""
+    kf_update_delayed(kx, kp, axis, row, z, r, kx[axis, row])
+
+
+@numba.njit(cache=True)
+def kf_update_delayed(kx, kp, axis, row, z, r, hx):  # type: ignore[no-untyped-def]
+    """Scalar update with predicted measurement ``hx``: for a delayed measurement, the state
+    estimate at the measurement's time (the innovation is applied to the current state)."""
     s = kp[axis, row, row] + r
-    innov = z - kx[axis, row]
+    innov = z - hx
     k0 = kp[axis, 0, row] / s
     k1 = kp[axis, 1, row] / s
     k2 = kp[axis, 2, row] / s

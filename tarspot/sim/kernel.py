@@ -28,6 +28,7 @@ from tarspot.sim.estimator import (  # noqa: E402
     kf_init,
     kf_predict,
     kf_update,
+    kf_update_delayed,
 )
 from tarspot.sim.model import P_FMAX, P_G, deriv, rk4_step  # noqa: E402
 
@@ -132,12 +133,46 @@ def mix(u, tphi, tth, tpsi, ainv, fmax, f):  # type: ignore[no-untyped-def]
     return sat
 
 
+#: below this estimated height, take-off and landing blend the horizontal reference into
+#: the estimate (no tilt demanded while the gear is on the ground, full control from here up)
+GROUND_BLEND_M = 1.0
+
+
+@numba.njit(cache=True)
+def ground_blend(ph, est, ref, out):  # type: ignore[no-untyped-def]
+    """The reference the controller gets: ``ref``, except near the ground in take-off and
+    landing, where the horizontal position/velocity errors are scaled by ``height / 1 m``.
+
+    Autopilots do the same (ArduPilot keeps the attitude level and the position controller
+    relaxed until the vehicle is airborne): otherwise GPS-grade estimate errors on the ground
+    become a step demand for tilt, the gear holds the vehicle level, the torques wind up and
+    it flips at lift-off.
+    """
+    for i in range(out.shape[0]):
+        out[i] = ref[i]
+    if ph == 1 or ph == 3:
+        h = est[2]
+        if h < GROUND_BLEND_M:
+            a = h / GROUND_BLEND_M
+            if a < 0.0:
+                a = 0.0
+            for i in (0, 1):
+                out[i] = est[i] + a * (ref[i] - est[i])
+                out[3 + i] = est[3 + i] + a * (ref[3 + i] - est[3 + i])
+                out[6 + i] = a * ref[6 + i]
+
+
 @numba.njit(cache=True)
 def pre_control(  # type: ignore[no-untyped-def]
     k, period, s, kx, kp, fapp, est, ctx, rec, refs, wind, prm, alloc, dis, ep,
-    e_gps, e_gvel, is_gps, e_baro, is_baro, e_acc, e_gyro, e_att, perfect,
+    e_gps, e_gvel, is_gps, e_baro, is_baro, e_acc, e_gyro, e_att, perfect, gps_lag,
 ):  # fmt: skip
-    """Sense and estimate at step ``k``; fills ``est`` (12) and the truth/sensor record."""
+    """Sense and estimate at step ``k``; fills ``est`` (12) and the truth/sensor record.
+
+    A GPS fix at step ``k`` measures the truth of step ``k - gps_lag`` (receiver latency); the
+    filter fuses it against its own estimate of that time, as an autopilot EKF with a
+    configured GPS delay does.
+    """
     t = k * period
     ref = refs[k]
     g = prm[P_G]
@@ -204,18 +239,28 @@ def pre_control(  # type: ignore[no-untyped-def]
         row[51 + i] = np.nan
     row[57] = np.nan
     if is_gps[k]:
+        kl = k - gps_lag
         for i in range(3):
-            zp = s[i] + e_gps[k, i]
-            zv = s[3 + i] + e_gvel[k, i]
+            if gps_lag > 0 and kl >= 0:
+                # delayed fusion: compare with the estimate of the fix's time
+                zp = rec[kl, 1 + i] + e_gps[k, i]
+                zv = rec[kl, 4 + i] + e_gvel[k, i]
+                hp = rec[kl, 17 + i]
+                hv = rec[kl, 20 + i]
+            else:
+                zp = s[i] + e_gps[k, i]
+                zv = s[3 + i] + e_gvel[k, i]
+                hp = kx[i, 0]
+                hv = kx[i, 1]
             row[51 + i] = zp
             row[54 + i] = zv
             if i < 2:
-                kf_update(kx, kp, i, 0, zp, ep[E_RGPS_H])
-                kf_update(kx, kp, i, 1, zv, ep[E_RVEL_H])
+                kf_update_delayed(kx, kp, i, 0, zp, ep[E_RGPS_H], hp)
+                kf_update_delayed(kx, kp, i, 1, zv, ep[E_RVEL_H], hv)
             else:
                 if ep[E_USE_GPS_ALT] > 0.0:
-                    kf_update(kx, kp, i, 0, zp, ep[E_RGPS_V])
-                kf_update(kx, kp, i, 1, zv, ep[E_RVEL_V])
+                    kf_update_delayed(kx, kp, i, 0, zp, ep[E_RGPS_V], hp)
+                kf_update_delayed(kx, kp, i, 1, zv, ep[E_RVEL_V], hv)
     if is_baro[k]:
         zb = s[2] + e_baro[k]
         row[57] = zb
@@ -307,16 +352,18 @@ def post_control(  # type: ignore[no-untyped-def]
 def run_chunk(  # type: ignore[no-untyped-def]
     k0, k1, period, nsub, delay, s, kx, kp, fapp, fprev, est, cs, ctx, rec, refs, phase,
     wind, prm, alloc, ainv, dis, ep, cp, e_gps, e_gvel, is_gps, e_baro, is_baro, e_acc,
-    e_gyro, e_att, perfect, lim,
+    e_gyro, e_att, perfect, lim, gps_lag,
 ):  # fmt: skip
     """Steps ``k0 .. k1-1`` with the built-in controller. Returns (next k, divergence code)."""
     out = np.zeros(4)
     aux = np.zeros(4)
+    rloc = np.zeros(refs.shape[1])
     for k in range(k0, k1):
         pre_control(k, period, s, kx, kp, fapp, est, ctx, rec, refs, wind, prm, alloc, dis,
                     ep, e_gps, e_gvel, is_gps, e_baro, is_baro, e_acc, e_gyro, e_att,
-                    perfect)  # fmt: skip
-        control_law(cp, cs, est, refs[k], period, out, aux)
+                    perfect, gps_lag)  # fmt: skip
+        ground_blend(phase[k], est, refs[k], rloc)
+        control_law(cp, cs, est, rloc, period, out, aux)
         code = post_control(k, period, nsub, delay, s, fapp, fprev, out, aux, rec, refs,
                             phase, wind, prm, alloc, ainv, dis, lim, ctx)  # fmt: skip
         if code != 0:

@@ -223,6 +223,7 @@ def simulate(
     e_gps = np.ascontiguousarray(errs.gps_pos)
     e_gvel = np.ascontiguousarray(errs.gps_vel)
     e_baro = np.ascontiguousarray(errs.baro - errs.baro[0])  # zeroed at arming
+    gps_lag = int(round(sc.sensors.gps_latency_s / period))
     nsub = int(sc.timing.substeps)
     delay = int(sc.timing.delay_steps)
     total_s = (n - 1) * period
@@ -241,16 +242,18 @@ def simulate(
             k, code = K.run_chunk(
                 k, k1, period, nsub, delay, s, kx, kp, fapp, fprev, est, cs, ctx, rec, refs,
                 phase, wind, prm, alloc, ainv, dis, ep, cp, e_gps, e_gvel, errs.is_gps, e_baro,
-                errs.is_baro, errs.accel, errs.gyro, errs.attitude, perfect, lim,
+                errs.is_baro, errs.accel, errs.gyro, errs.attitude, perfect, lim, gps_lag,
             )  # fmt: skip
         else:
             while k < k1:
                 K.pre_control(
                     k, period, s, kx, kp, fapp, est, ctx, rec, refs, wind, prm, alloc, dis, ep,
                     e_gps, e_gvel, errs.is_gps, e_baro, errs.is_baro, errs.accel, errs.gyro,
-                    errs.attitude, perfect,
+                    errs.attitude, perfect, gps_lag,
                 )  # fmt: skip
-                u = np.asarray(ctrl.compute(k * period, est.copy(), refs[k].copy(), period), float)
+                rloc = np.zeros(refs.shape[1])
+                K.ground_blend(phase[k], est, refs[k], rloc)
+                u = np.asarray(ctrl.compute(k * period, est.copy(), rloc, period), float)
                 if u.shape != (4,) or not np.isfinite(u).all():
                     raise InputError(f"controller {ctrl.name!r} returned {u!r}, expected 4 finite values")
                 out[:] = u

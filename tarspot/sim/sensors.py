@@ -26,6 +26,7 @@ class SensorConfig:
 
     perfect_state: bool = False
     gps_rate_hz: float = 10.0
+    gps_latency_s: float = 0.0
     gps_bias_sigma_m: float = 1.4
     gps_bias_tau_s: float = 60.0
     gps_white_m: float = 0.5
@@ -51,6 +52,8 @@ class SensorConfig:
     def __post_init__(self) -> None:
         if not 1.0 <= self.gps_rate_hz <= 20.0:
             raise InputError("sensors.gps_rate_hz must be within 1..20 (receivers give 5-10 Hz)")
+        if not 0.0 <= self.gps_latency_s <= 1.0:
+            raise InputError("sensors.gps_latency_s must be within 0..1")
         if not 1.0 <= self.baro_rate_hz <= 200.0:
             raise InputError("sensors.baro_rate_hz must be within 1..200")
         for k, v in self.__dict__.items():
