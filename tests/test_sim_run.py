@@ -408,3 +408,19 @@ def test_survey_along_track_yaw_turns_at_row_starts() -> None:
     err = np.angle(np.exp(1j * (tr.yaw_rad - tr.ref_yaw_rad)))
     assert np.degrees(np.abs(err)).max() < 3.0
     assert res.metrics()["max_true_x_m"] < 0.5
+
+
+@pytest.mark.parametrize("kind", ["circle", "survey"])
+def test_takeoff_is_robust_across_seeds(kind: str) -> None:
+    """GPS-grade estimate errors on the ground must not flip the vehicle at lift-off."""
+    for seed in range(12):
+        res = simulate(short("full", 20.0, seed=seed, trajectory={"kind": kind}))
+        assert not res.diverged, (seed, res.divergence_reason, res.divergence_t_s)
+        assert res.truth.down_m.min() < -2.0  # it climbed
+
+
+def test_gps_latency_is_fused_with_delay() -> None:
+    a = simulate(short("full", 120.0)).metrics()
+    b = simulate(short("full", 120.0, sensors={"gps_latency_s": 0.2})).metrics()
+    assert not b["diverged"]
+    assert b["iae_est_x_m_s"] == pytest.approx(a["iae_est_x_m_s"], rel=0.3)
