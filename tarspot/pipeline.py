@@ -82,7 +82,8 @@ class AnalyzeOptions:
     (None = from the fix type). ``canopy_radius_m``: dry pixels count only within this distance of
     green vegetation (the paper's thresholds also match bare soil and residue; 0 = everywhere). Grid: ``cell_m`` and ``grid_align`` (``north``, ``track`` or an
     azimuth in degrees). Quality: ``reference`` (``circle:...`` or CSV; None = logged setpoints).
-    ``time_range_s``: analyze only this span of the video clock.
+    ``time_range_s``: analyze only this span of the video clock. ``tracking_window_s``: score
+    tracking and control effort only in this span of the log clock.
     """
 
     out_dir: str | None = None
@@ -114,6 +115,7 @@ class AnalyzeOptions:
     link_max_m: float = 2.5
     min_frames_confirmed: int = 2
     reference: str | None = None
+    tracking_window_s: tuple[float, float] | None = None
     thumbnails: int = 12
     workers: int = 2
     report: bool = True
@@ -144,10 +146,9 @@ class AnalyzeOptions:
             v = getattr(self, name)
             if not ok(v):
                 raise InputError(f"{flag}: value {v!r} is out of range")
-        if self.time_range_s is not None:
-            a, b = self.time_range_s
-            if not (b > a):
-                raise InputError(f"time range {self.time_range_s} is empty")
+        for name, rng in (("--time-range", self.time_range_s), ("--tracking-window", self.tracking_window_s)):
+            if rng is not None and not (rng[1] > rng[0]):
+                raise InputError(f"{name} {rng[0]:g} {rng[1]:g} is empty")
         limits = tuple(self.severity_limits)
         if len(limits) != 3 or not (0 <= limits[0] < limits[1] < limits[2] <= 1):
             raise InputError("--severity needs three increasing fractions in 0..1")
@@ -879,6 +880,7 @@ def _finish(
         alignment=alignment,
         frames_failed=frames_failed,
         max_blur=opts.max_blur,
+        t_range_s=opts.tracking_window_s,
     )
 
     # ---------------------------------------------------------------- write

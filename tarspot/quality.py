@@ -484,14 +484,20 @@ def assess(
     frames_failed: int = 0,
     max_blur: float = 0.5,
     max_gap_s: float = 1.0,
+    t_range_s: tuple[float, float] | None = None,
 ) -> FlightQuality:
     """Assess a flight (and, when given, the analyzer's frames table and footprints).
 
     ``frames`` columns used: ``blur_varlap, blur_ratio, rate_rad_s, speed_m_s, usable`` (bool).
-    Tracking is scored over the reference's span (explicit reference) or wherever setpoints exist;
+    Tracking is scored over the reference's span (explicit reference) or wherever setpoints exist,
+    cut to ``t_range_s`` (log clock, e.g. the paper's "trajectory tracking phase") when given;
     control effort over the same span.
     """
     err = tracking_error(flight, reference=reference)
+    if err is not None and t_range_s is not None:
+        err = err[(err["t_s"] >= t_range_s[0]) & (err["t_s"] <= t_range_s[1])].reset_index(drop=True)
+        if len(err) < 2:
+            err = None
     if err is not None:
         tracking = axis_errors(err, max_gap_s=max_gap_s)
         source = f"reference {reference.source}" if reference is not None else "logged setpoints"

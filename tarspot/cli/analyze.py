@@ -72,13 +72,16 @@ def _float_list(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--link-max", "link_max_m", type=float, default=2.5, show_default=True,
               help="Never merge detections further apart than this into one suspect (m).")
 @click.option("--reference", help="Tracking reference: circle:r=5,period=360,z=2.3 or a CSV [default: setpoints].")
+@click.option("--tracking-window", nargs=2, type=float,
+              help="Score IAE/J only between log times A and B (s), e.g. the tracking phase.")
 @click.option("--thumbnails", type=int, default=12, show_default=True, help="Top suspects shown with a picture.")
 @click.option("--workers", type=click.IntRange(1, 64), default=2, show_default=True,
               help="Threads: 2 decodes in one while the other segments; 1 runs everything inline.")
 @click.option("--no-report", is_flag=True, help="Skip report.html.")
 @json_option
 def command(video: Path, log: Path, out_dir: Path | None, overwrite: bool, no_resume: bool,
-            time_range: tuple[float, float] | None, no_report: bool, as_json: bool, **kw: Any) -> None:
+            time_range: tuple[float, float] | None, tracking_window: tuple[float, float] | None,
+            no_report: bool, as_json: bool, **kw: Any) -> None:
     """Map suspect dry-leaf (tar spot) plants and report flight quality from a GoPro video + log.
 
     Aligns the video to the Pixhawk log, samples and sharpness-screens frames, segments them in all
@@ -97,6 +100,7 @@ def command(video: Path, log: Path, out_dir: Path | None, overwrite: bool, no_re
         overwrite=overwrite,
         resume=not no_resume,
         time_range_s=(float(time_range[0]), float(time_range[1])) if time_range else None,
+        tracking_window_s=(float(tracking_window[0]), float(tracking_window[1])) if tracking_window else None,
         report=not no_report,
         **{k.replace("time_offset", "time_offset_s"): v for k, v in kw.items()},
     )
