@@ -218,3 +218,19 @@ def test_options_picklable_and_validated():
             AnalyzeOptions(**bad).validated()
     assert math.isclose(float(__import__("tarspot.pipeline", fromlist=["x"]).grid_azimuth_spec("30")),
                         math.radians(30))
+
+
+def test_corrupt_frames_are_skipped_and_counted(survey, tmp_path):
+    import random
+
+    data = bytearray(survey.video.read_bytes())
+    rnd = random.Random(1)
+    for k in range(5):  # damage the compressed data in five places (the index stays intact)
+        off = int(len(data) * (0.3 + 0.1 * k))
+        data[off:off + 3000] = bytes(rnd.getrandbits(8) for _ in range(3000))
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(bytes(data))
+    r = analyze(bad, survey.log, opts(tmp_path / "o", every_s=0.5, thumbnails=2))
+    assert r.summary["frames_failed"] > 0 and r.quality.frames_failed == r.summary["frames_failed"]
+    assert "failed to decode" in (tmp_path / "o" / "report.html").read_text()
+    assert r.summary["suspects"] >= 5
