@@ -202,14 +202,12 @@ def compare(
     t0 = time.perf_counter()
     first = scenario.seed if seed0 is None else seed0
     seeds = tuple(range(first, first + runs))
-    base_ctrl = scenario.controller
     bs_over = {"kind": "backstepping", **(bs or {})}
     pd_over = {"kind": "pd", **(pd or {})}
     scen = {
         "bs": scenario.with_overrides({"controller": bs_over}),
         "pd": scenario.with_overrides({"controller": pd_over}),
     }
-    del base_ctrl
     per_seed: dict[str, list[dict[str, Any]]] = {"bs": [], "pd": []}
     div = {"bs": 0, "pd": 0}
     total = 2 * runs
