@@ -159,19 +159,16 @@ def _to_field(lat: np.ndarray, lon: np.ndarray, origin: Origin) -> tuple[np.ndar
     return np.asarray(n, float), np.asarray(e, float)
 
 
-#: Flights without UTC get their own far-apart clock, so no pair across flights looks simultaneous.
-_NO_UTC_BASE_S = 1e12
-_NO_UTC_STRIDE_S = 1e8
+#: Each flight gets its own stretch of one clock, far from every other flight's.
+_FLIGHT_CLOCK_STRIDE_S = 1e8
 
 
-def _abs_times(d: pd.DataFrame, k: int) -> tuple[np.ndarray, bool]:
-    """Detection times on one clock for all flights: UTC seconds when the log has UTC."""
-    if "utc" in d:
-        t = pd.to_datetime(d["utc"], utc=True, errors="coerce", format="ISO8601")
-        secs = (t - pd.Timestamp("1970-01-01", tz="UTC")).dt.total_seconds().to_numpy(float)
-        if len(secs) and np.isfinite(secs).all():
-            return secs, True
-    return _NO_UTC_BASE_S + k * _NO_UTC_STRIDE_S + d["t_log_s"].to_numpy(float), False
+def _utc_seconds(d: pd.DataFrame) -> np.ndarray:
+    """UTC (Unix s) of each detection from its ``utc`` column; NaN where unknown."""
+    if "utc" not in d:
+        return np.full(len(d), np.nan)
+    t = pd.to_datetime(d["utc"], utc=True, errors="coerce", format="ISO8601")
+    return (t - pd.Timestamp("1970-01-01", tz="UTC")).dt.total_seconds().to_numpy(float)
 
 
 def field_cluster_options(layers: Sequence[FlightLayers]) -> detect.ClusterOptions:
@@ -210,12 +207,13 @@ def merge_suspects(
     The detections of every flight are moved into the field frame by their lat/lon and clustered
     together with :func:`tarspot.detect.aggregate`, with the flights' looks, so a plant seen by
     two flights is one suspect with ``n_flights = 2`` and its hit fraction counts both flights'
-    looks. Times go on one clock (UTC) so the shared-GNSS-bias rule applies within a pass and not
-    between flights an hour (or a week) apart.
+    looks. Each flight's log times are moved onto its own stretch of one clock, far from the
+    others: ``detect``'s link radius assumes detections close in time share their GNSS bias,
+    which holds within a flight but not between two flights (another pass, often another day,
+    possibly another receiver), even when their clocks happen to overlap.
     """
     options = options or field_cluster_options(layers)
     parts = []
-    all_utc = True
     for k, lay in enumerate(layers):
         d = lay.detections
         if len(d) == 0:
@@ -228,8 +226,8 @@ def merge_suspects(
         for col, default in (("t_log_s", np.nan), ("sharpness", 1.0), ("off_nadir_rad", 0.0)):
             if col not in d:
                 d[col] = default
-        d["t_log_s"], has_utc = _abs_times(d, k)
-        all_utc &= has_utc
+        d["_utc"] = _utc_seconds(d)
+        d["t_log_s"] = k * _FLIGHT_CLOCK_STRIDE_S + d["t_log_s"].to_numpy(float)
         parts.append(d)
     if not parts:
         return pd.DataFrame({c: pd.Series(dtype=np.float64) for c in FIELD_SUSPECT_COLUMNS})
@@ -244,7 +242,7 @@ def merge_suspects(
                                 sig, options, det["t_log_s"].to_numpy(float))
     w = 1.0 / sig**2
     g = pd.DataFrame({"lab": lab, "w": w, "wn": w * det["north_m"], "we": w * det["east_m"],
-                      "flight": det["_flight"]}).groupby("lab")
+                      "flight": det["_flight"], "utc": det["_utc"]}).groupby("lab")
     sums = g[["w", "wn", "we"]].sum()
     centres = np.column_stack([sums["wn"] / sums["w"], sums["we"] / sums["w"]])
     flight_sets = g["flight"].agg(lambda s: ";".join(str(x) for x in sorted(set(s.tolist()))))
@@ -258,9 +256,9 @@ def merge_suspects(
     bf = sus["best_frame"].to_numpy(np.int64)
     sus["best_flight"] = [ids[int(k)] for k in bf // FRAME_STRIDE]
     sus["best_frame"] = bf % FRAME_STRIDE
-    for col, src in (("first_seen_utc", "first_t_log_s"), ("last_seen_utc", "last_t_log_s")):
-        t = sus[src].to_numpy(float)
-        sus[col] = ([_iso(x) for x in t] if all_utc else [""] * len(sus))
+    pick = np.asarray(idx)
+    sus["first_seen_utc"] = [_iso(x) for x in g["utc"].min().to_numpy(float)[pick]]
+    sus["last_seen_utc"] = [_iso(x) for x in g["utc"].max().to_numpy(float)[pick]]
     return sus[list(FIELD_SUSPECT_COLUMNS)].reset_index(drop=True)
 
 
