@@ -70,6 +70,10 @@ def fake_analyze(video: Any, log: Path, options: FakeOptions, *, progress: Any =
     det["area_m2"] = 0.01
     det["t_video_s"] = det["frame_index"] / 30.0
     det["t_log_s"] = det["t_video_s"] + 100
+    # both stand-in flights share one clock and one UTC: the merge must still treat them as
+    # independent passes (no shared GNSS bias between flights)
+    det["utc"] = [pd.Timestamp(1_780_000_000 + t, unit="s", tz="UTC").strftime(
+        "%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z" for t in det["t_log_s"]]
     det["off_nadir_rad"] = 0.1
     det["sharpness"] = 1.0
     export.points_csv(det, out / "detections.csv", overwrite=True)
@@ -168,6 +172,8 @@ def test_batch_failures_merges_and_rerun(client: Any, tmp_path: Path) -> None:
     assert len(sus) == 3
     p1 = sus.loc[sus["n_flights"] == 2]
     assert len(p1) == 1 and p1["flights"].iloc[0] == "fa;fb" and p1["n_hits"].iloc[0] == 3
+    assert p1["first_seen_utc"].iloc[0] == "2026-05-28T20:28:20.033Z"
+    assert p1["last_seen_utc"].iloc[0] == "2026-05-28T20:28:20.066Z"
     n1, e1, _ = ned_to_geodetic(10.2667, 10.0, 0.0, ORIGIN)  # inverse-variance mean of 10, 10.1, 10.6
     assert abs(p1["lat"].iloc[0] - n1) < 2e-6 and abs(p1["lon"].iloc[0] - e1) < 2e-6
     grid = json.loads((out / "fields" / "north" / "2026-06-12" / "grid.geojson").read_text())

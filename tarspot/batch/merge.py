@@ -265,8 +265,9 @@ def merge_suspects(
 def _iso(t: float) -> str:
     if not math.isfinite(t):
         return ""
-    ts = pd.Timestamp(t, unit="s", tz="UTC")
-    return ts.strftime("%Y-%m-%dT%H:%M:%S.") + f"{ts.microsecond // 1000:03d}Z"
+    ms = int(round(t * 1000.0))
+    ts = pd.Timestamp(ms, unit="ms", tz="UTC")
+    return ts.strftime("%Y-%m-%dT%H:%M:%S.") + f"{ms % 1000:03d}Z"
 
 
 def _subsample(corners_n: np.ndarray, corners_e: np.ndarray, sub: int) -> tuple[np.ndarray, np.ndarray]:
