@@ -160,3 +160,15 @@ def test_auto_split_balances_flights_over_workers() -> None:
     assert auto_split_s([60, 60, 60], 1) is None
     assert auto_split_s([], 4) is None
     assert _lpt_makespan([5, 4, 3, 3, 3], 2) == 10.0  # LPT: 5+3+... (optimum 9, LPT is greedy)
+
+
+def test_segment_boundaries_snap_to_keyframes() -> None:
+    from tarspot.batch.segments import snap_to_keyframes
+
+    plan = plan_segments(60.0, 20.0)  # edges 0, 20, 40, inf
+    kf = [0.0, 9.6, 19.2, 28.8, 38.4, 48.0, 57.6]
+    snapped = snap_to_keyframes(plan, kf)
+    assert snapped == [(0.0, 19.2), (19.2, 38.4), (38.4, float("inf"))]
+    # far from any keyframe (> a quarter segment): the boundary stays
+    assert snap_to_keyframes(plan, [0.0, 50.0]) == plan
+    assert snap_to_keyframes(plan, []) == plan

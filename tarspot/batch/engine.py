@@ -229,7 +229,7 @@ def run_batch(
                     source=spec.source, worker=rec.get("worker"))
             else:
                 todo.append(spec)
-        spans: dict[str, tuple[float, float] | None] = {}
+        spans: dict[str, tuple[float, float, tuple[float, ...]] | None] = {}
         split_len: float | None = None
         if split_s == "auto":
             spans = {s.flight_id: seg.video_duration_s(s) for s in todo}

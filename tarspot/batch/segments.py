@@ -22,6 +22,8 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from tarspot.batch.manifest import FlightSpec
 from tarspot.batch.tasks import FlightOutcome, run_flight
 
@@ -86,16 +88,41 @@ def auto_split_s(durations_s: Sequence[float], workers: int, *, overhead_s: floa
     return best[1]
 
 
-def video_duration_s(spec: FlightSpec) -> tuple[float, float] | None:
-    """(duration, start) of a flight's video on the joined timeline, or None if unreadable here."""
+def video_duration_s(spec: FlightSpec) -> tuple[float, float, tuple[float, ...]] | None:
+    """(duration, start, keyframe times) of a flight's video on the joined timeline (from the
+    MP4 sample tables, no decoding), or None if the video is unreadable here."""
     try:
         from tarspot.video.reader import open_video
 
         v = open_video(spec.video)
-        return float(v.duration_s), float(getattr(v, "start_s", 0.0) or 0.0)
+        try:
+            kt = tuple(float(x) for x in v.keyframe_times())
+        except Exception:  # no index: boundaries stay where the plan put them
+            kt = ()
+        return float(v.duration_s), float(getattr(v, "start_s", 0.0) or 0.0), kt
     except Exception as e:  # unreadable here: the flight task will report the real error
         log.info("cannot read the duration of %s (%s)", spec.flight_id, e)
         return None
+
+
+def snap_to_keyframes(plan: Sequence[tuple[float, float]], keyframes: Sequence[float]
+                      ) -> list[tuple[float, float]]:
+    """Move each inner boundary of ``plan`` onto the nearest keyframe (within a quarter segment).
+
+    A segment then starts decoding right at a keyframe instead of decoding from the previous
+    one up to its first frame, and the frame on the boundary is the keyframe itself.
+    """
+    if len(plan) < 2 or not len(keyframes):
+        return list(plan)
+    kt = np.asarray(sorted(keyframes), float)
+    edges = [plan[0][0]] + [b for _, b in plan[:-1]] + [plan[-1][1]]
+    for i in range(1, len(edges) - 1):
+        seg = min(edges[i] - edges[i - 1], edges[i + 1] - edges[i]) if math.isfinite(
+            edges[i + 1]) else edges[i] - edges[i - 1]
+        j = int(np.argmin(np.abs(kt - edges[i])))
+        if abs(kt[j] - edges[i]) <= seg / 4 and edges[i - 1] < kt[j]:
+            edges[i] = float(kt[j])
+    return [(edges[i], edges[i + 1]) for i in range(len(edges) - 1)]
 
 
 def supports_time_range() -> bool:
@@ -108,10 +135,10 @@ def supports_time_range() -> bool:
 
 
 def plan_for(spec: FlightSpec, split_s: float | None,
-             span: tuple[float, float] | None = None) -> list[tuple[float, float]] | None:
-    """The segments of ``spec`` for ``split_s``, or None to run it as one task.
-
-    ``span`` is the video's (duration, start) if already known.
+             span: tuple[float, float, tuple[float, ...]] | None = None
+             ) -> list[tuple[float, float]] | None:
+    """The segments of ``spec`` for ``split_s`` (boundaries on keyframes), or None to run it as
+    one task. ``span`` is :func:`video_duration_s` of the video if already known.
     """
     if not split_s:
         return None
@@ -122,7 +149,7 @@ def plan_for(spec: FlightSpec, split_s: float | None,
     if span is None:
         return None
     plan = plan_segments(span[0], split_s, start_s=span[1])
-    return plan if len(plan) > 1 else None
+    return snap_to_keyframes(plan, span[2]) if len(plan) > 1 else None
 
 
 def segment_dir(flight_dir: str | Path, k: int) -> Path:
