@@ -48,11 +48,17 @@ class BatchStatus:
     flights_skipped: int = 0
     frames_done: float = 0.0
     frames_total: float = 0.0
-    running: dict[str, tuple[float, float | None]] = field(default_factory=dict)
+    running: dict[str, float] = field(default_factory=dict)
+    """Share (0..1) of its candidate frames each unfinished, started flight has done."""
 
     @property
     def flights_finished(self) -> int:
         return self.flights_done + self.flights_failed + self.flights_skipped
+
+    @property
+    def flights_progress(self) -> float:
+        """Finished flights plus the done share of the running ones (for a progress bar)."""
+        return self.flights_finished + sum(self.running.values())
 
     def line(self) -> str:
         fr = f"frames {self.frames_done:.0f}"
@@ -195,6 +201,8 @@ def run_batch(
             on_status(status)
 
     per_task: dict[str, tuple[float, float | None]] = {}
+    task_flight: dict[str, str] = {}
+    finished: set[str] = set()
 
     def on_event(event: Any) -> None:
         _, msg = event if isinstance(event, tuple) and len(event) == 2 else (None, event)
@@ -204,8 +212,14 @@ def run_batch(
             if msg.get("unit") == "frames":
                 per_task[str(msg.get("task"))] = (float(msg.get("done") or 0.0),
                                                   msg.get("total"))
+                task_flight[str(msg.get("task"))] = str(msg.get("flight"))
                 status.frames_done = sum(d for d, _ in per_task.values())
                 status.frames_total = sum(t for _, t in per_task.values() if t)
+                fid = str(msg.get("flight"))
+                if fid not in finished:
+                    mine = [v for k, v in per_task.items() if task_flight.get(k) == fid]
+                    tot = sum(t or 0.0 for _, t in mine)
+                    status.running[fid] = min(sum(d for d, _ in mine) / tot, 1.0) if tot else 0.0
             notify()
 
     subscribed = False
@@ -280,6 +294,8 @@ def run_batch(
                                   error_type=type(e).__name__, source=spec.source)
             outcomes[fid] = o
             with lock:
+                finished.add(fid)
+                status.running.pop(fid, None)
                 if o.status == "failed":
                     status.flights_failed += 1
                 elif o.status == "skipped":

@@ -84,7 +84,7 @@ class _StatusLine:
 
     def status(self, st: Any) -> None:
         self.bar.label = st.line()
-        self.bar(st.flights_finished, st.flights_total, "flights")
+        self.bar(st.flights_progress, st.flights_total, "flights")
 
     def flight(self, o: Any) -> None:
         if not self.enabled:
