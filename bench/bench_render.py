@@ -16,6 +16,7 @@ import argparse
 import json
 import math
 import os
+import resource
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -73,6 +74,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for res in args.resolutions:
             t0 = time.perf_counter()
+            c0 = resource.getrusage(resource.RUSAGE_SELF)
             s = render_survey(
                 sim,
                 Path(tmp) / f"bench_{res}.mp4",
@@ -82,6 +84,8 @@ def main() -> None:
                 preset=args.preset,
             )
             wall = time.perf_counter() - t0
+            c1 = resource.getrusage(resource.RUSAGE_SELF)
+            cpu = (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
             rate = s.n_frames / wall
             rows.append(
                 {
@@ -90,16 +94,24 @@ def main() -> None:
                     "wall_s": round(wall, 2),
                     "frames_per_s": round(rate, 2),
                     "projected_60s_clip_s": round(60 * fps / rate, 1),
+                    # CPU seconds of all threads: on a machine shared with other jobs the wall
+                    # time overstates the cost; cpu / 2 is the wall time on 2 idle cores at
+                    # perfect parallelism, cpu / 1 with none
+                    "cpu_s": round(cpu, 1),
+                    "cpu_s_per_frame": round(cpu / s.n_frames, 4),
+                    "projected_60s_clip_cpu_s": round(60 * fps * cpu / s.n_frames, 1),
                     "texel_m": s.texel_m,
                     "mp4_bytes": os.path.getsize(s.video_paths[0]),
                 }
             )
-    print("| resolution | frames | wall s | frames/s | 60 s clip (s) |")
-    print("| --- | --- | --- | --- | --- |")
+    print(
+        "| resolution | frames | wall s | frames/s | 60 s clip wall (s) | CPU s/frame | 60 s clip CPU (s) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         print(
             f"| {r['resolution']} | {r['frames']} | {r['wall_s']} | {r['frames_per_s']} | "
-            f"{r['projected_60s_clip_s']} |"
+            f"{r['projected_60s_clip_s']} | {r['cpu_s_per_frame']} | {r['projected_60s_clip_cpu_s']} |"
         )
     print(json.dumps({"cpu_count": os.cpu_count(), "load_avg": os.getloadavg(), "rows": rows}))
 
