@@ -88,9 +88,48 @@ def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
         level = logging.DEBUG
     elif verbose == 1:
         level = logging.INFO
-    logging.basicConfig(level=level, format="tarspot: %(levelname)s: %(message)s", force=True)
-    for noisy in ("numba", "matplotlib", "PIL", "distributed", "asyncio", "tornado"):
-        logging.getLogger(noisy).setLevel(max(level, logging.WARNING))
+    _configure_logging(ctx, level)
+
+
+class _StderrProxy:
+    """Resolve ``sys.stderr`` at write time (it may be replaced, e.g. by test runners)."""
+
+    def write(self, text: str) -> int:
+        return sys.stderr.write(text)
+
+    def flush(self) -> None:
+        sys.stderr.flush()
+
+
+def _configure_logging(ctx: click.Context, level: int) -> None:
+    """Log tarspot's messages to stderr at ``level`` for this command only.
+
+    Only the ``tarspot`` logger is touched (never the root logger), and the previous state is
+    restored when the command ends, so running commands in-process (tests, notebooks) leaves
+    logging as it was.
+    """
+    logger = logging.getLogger("tarspot")
+    handler = logging.StreamHandler(_StderrProxy())  # type: ignore[arg-type]
+    handler.setFormatter(logging.Formatter("tarspot: %(levelname)s: %(message)s"))
+    handler.setLevel(level)
+    saved = (logger.level, logger.propagate)
+    logger.addHandler(handler)
+    logger.setLevel(min(level, logger.getEffectiveLevel()) if logger.level else level)
+    logger.propagate = False
+    noisy_saved = []
+    for name in ("numba", "distributed", "asyncio", "tornado", "PIL", "matplotlib"):
+        lg = logging.getLogger(name)
+        noisy_saved.append((lg, lg.level))
+        lg.setLevel(max(level, logging.WARNING))
+
+    def restore() -> None:
+        logger.removeHandler(handler)
+        logger.setLevel(saved[0])
+        logger.propagate = saved[1]
+        for lg, lvl in noisy_saved:
+            lg.setLevel(lvl)
+
+    ctx.call_on_close(restore)
 
 
 def verbosity(ctx: click.Context | None = None) -> Verbosity:
