@@ -307,7 +307,7 @@ class FlightQuality:
             parts.append(f"GPS hdop {self.gps.hdop_median:.1f}")
         res = self.sync.get("residual_s")
         if isinstance(res, float) and math.isfinite(res):
-            parts.append(f"sync residual {res * 1000:.0f} ms")
+            parts.append(f"sync {self.sync.get('method', '')} residual {res * 1000:.2g} ms")
         return ", ".join(parts)
 
 

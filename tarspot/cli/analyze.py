@@ -118,6 +118,12 @@ def command(video: Path, log: Path, out_dir: Path | None, overwrite: bool, no_re
     from tarspot.quality import format_tables, quality_tables
 
     click.echo(format_tables(quality_tables(result.quality)))
+    q = result.quality
+    if q.controls:
+        click.echo(f"(J in the log's control unit: {q.controls[0].unit or 'unknown'}; "
+                   f"logged at {q.controls[0].rate_hz:.0f} Hz)")
+    if not q.tracking:
+        click.echo(q.tracking_note)
     for w in s["warnings"]:
         click.echo(f"warning: {w}", err=True)
     click.echo(f"outputs: {result.out_dir}/ (open report.html)")
