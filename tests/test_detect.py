@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+from test_detect_support import PinholeCam, pinhole_to_ground
 
 from tarspot import detect as D
 from tarspot.geo.earth import Origin, geodetic_to_ned
-from test_detect_support import PinholeCam, pinhole_to_ground
 
 ORIGIN = Origin(40.0, -88.0, 200.0, "wgs84")
 CAM = PinholeCam()

@@ -14,7 +14,14 @@ from tarspot import quality as Q
 from tarspot.geo.earth import Origin
 from tarspot.logs.synth import demo_flight
 from tarspot.report import render_report
-from tarspot.report.plots import MapLayers, Series, line_chart, nice_ticks, scale_bar_length, survey_map
+from tarspot.report.plots import (
+    MapLayers,
+    Series,
+    line_chart,
+    nice_ticks,
+    scale_bar_length,
+    survey_map,
+)
 
 EVIL = '<script>alert("x")</script>&'
 
