@@ -814,12 +814,14 @@ class Field:
         width = crop.leaf_w_m * (0.8 + 0.3 * u(1)) * (1.0 - 0.3 * rel[None, :])
         # distichous phyllotaxy, leaves alternate ~180 deg, fan slightly, twisted per plant
         az_row = math.radians(self.config.layout.row_azimuth_deg)
+        # plants twist by up to +-60 deg from across-row; leaves spiral a little up the stem
         azim = (
-            (p["phase"][:, None] / math.pi - 1.0) * 0.35
+            (p["phase"][:, None] / math.pi - 1.0) * 1.05
             + az_row
             + math.pi / 2
             + np.pi * (lvl[None, :] % 2)
-            + (u(2) - 0.5) * 1.2
+            + 0.12 * lvl[None, :]
+            + (u(2) - 0.5) * 1.3
         )
         curv = (u(3) - 0.5) * 0.25
         # dryness: severity s dries the bottom leaves first; fraction of each leaf dry from the tip

@@ -1013,8 +1013,8 @@ def write_truth(
 ) -> tuple[Path, Path, Path | None]:
     """Write the disease truth: points GeoJSON, 5 m cells GeoJSON and (optional) frames CSV.
 
-    Points (``path``): one Feature per diseased plant at the medoid of its visible dry tissue
-    (on the canopy plane; the stem position when none is visible), properties ``id, row, index,
+    Points (``path``): one Feature per diseased plant on its visible dry tissue (the texel deepest
+    inside it, nearest its centroid, on the canopy plane; the stem when none is visible), ``id, row, index,
     severity, dry_area_m2, leaf_area_m2, height_m, patch, north_m, east_m, stem_north_m,
     stem_east_m, n_frames_seen``. A foreign member ``"tarspot"`` carries the render settings
     (clock offset/drift, camera, field, origin). Cells (``<stem>_cells.geojson``): polygons of
@@ -1112,7 +1112,7 @@ def write_truth(
 def _dry_medoids(
     field: Field, plants: pd.DataFrame, texel_m: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """For each diseased plant, the visible dry texel nearest to the dry tissue's centroid."""
+    """For each diseased plant a point on its visible dry tissue (deep inside, near the centroid)."""
     n_out = plants["north_m"].to_numpy(dtype=np.float64).copy()
     e_out = plants["east_m"].to_numpy(dtype=np.float64).copy()
     reach = field.config.crop.max_leaf_m + 0.05
@@ -1122,15 +1122,15 @@ def _dry_medoids(
         we = math.floor((row.east_m - reach) / texel_m) * texel_m
         r = field.render_window(wn, we, n_px, n_px, texel_m, labels=True)
         assert r.canopy_class is not None and r.plant_id is not None
-        # erode so the point sits well inside a dry patch, not on its rim
+        # the point must sit well inside a dry patch, not on a sliver or a rim: among the texels
+        # deepest inside the plant's visible dry tissue, the one nearest its centroid
         mask = ((r.plant_id == row.plant_id) & (r.canopy_class == CLASS_DRY)).astype(np.uint8)
-        core = cv2.erode(mask, np.ones((5, 5), np.uint8))
-        if core.any():
-            mask = core
-        ys, xs = np.nonzero(mask)
-        if len(ys) == 0:
+        if not mask.any():
             continue
-        cy, cx = ys.mean(), xs.mean()
+        depth = cv2.distanceTransform(np.pad(mask, 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+        ys0, xs0 = np.nonzero(mask)
+        cy, cx = ys0.mean(), xs0.mean()
+        ys, xs = np.nonzero(depth >= 0.8 * depth.max())
         j = int(np.argmin((ys - cy) ** 2 + (xs - cx) ** 2))
         n_out[k] = wn + (ys[j] + 0.5) * texel_m
         e_out[k] = we + (xs[j] + 0.5) * texel_m
