@@ -177,3 +177,31 @@ def test_footprint_pinhole_area_and_capping() -> None:
     assert np.hypot(tilted[:, 0], tilted[:, 1]).max() <= 30.0 + 1e-9
     areas = gsd_m(cam, 10.0, u=np.array([10.0, cam.cx]), v=np.array([10.0, cam.cy]), axis="area")
     assert areas.shape == (2,) and areas[0] > 0
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_LINEAR_720 = Camera.load("hero8-linear", resolution="720p")
+_WIDE_720 = Camera.load("hero8-wide", resolution="720p")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    wide=st.booleans(),
+    u=st.floats(0.0, 1279.0),
+    v=st.floats(0.0, 719.0),
+    roll=st.floats(-0.35, 0.35),
+    pitch=st.floats(-0.35, 0.35),
+    yaw=st.floats(-3.14, 3.14),
+    h=st.floats(1.0, 60.0),
+)
+def test_property_pixel_ground_pixel(wide, u, v, roll, pitch, yaw, h) -> None:
+    cam = _WIDE_720 if wide else _LINEAR_720
+    att = {"roll_rad": roll, "pitch_rad": pitch, "yaw_rad": yaw}
+    n, e, ok = pixels_to_ground(cam, [u], [v], **att, height_m=h)
+    if not ok[0]:
+        return  # above the horizon at this attitude (Wide edges)
+    u2, v2, ok2 = ground_to_pixels(cam, n, e, **att, height_m=h)
+    assert ok2[0]
+    assert abs(u2[0] - u) < 1e-6 and abs(v2[0] - v) < 1e-6
