@@ -7,6 +7,8 @@ import math
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from tarspot.geo.camera import Camera
 from tarspot.geo.project import (
@@ -178,9 +180,6 @@ def test_footprint_pinhole_area_and_capping() -> None:
     areas = gsd_m(cam, 10.0, u=np.array([10.0, cam.cx]), v=np.array([10.0, cam.cy]), axis="area")
     assert areas.shape == (2,) and areas[0] > 0
 
-
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
 
 _LINEAR_720 = Camera.load("hero8-linear", resolution="720p")
 _WIDE_720 = Camera.load("hero8-wide", resolution="720p")
