@@ -655,7 +655,7 @@ class ClusterOptions:
     min_area_m2: float = 0.01
     gps_sigma_m: float = 1.27
     gps_corr_s: float = 60.0
-    max_extent_m: float = 5.0
+    max_extent_m: float = 3.0
 
 
 def link_radius_m(
@@ -714,7 +714,8 @@ def _split_wide(pts: np.ndarray, labels: np.ndarray, options: ClusterOptions) ->
 
     Single linkage chains dense detections (e.g. a strongly diseased patch, or a colour set
     firing on sunlit leaves) into one field-sized "suspect"; such a component is no plant, so it
-    is binned into ``max_link_m`` squares, each its own suspect.
+    is binned into ``max_link_m`` squares, each its own suspect. The 3 m default keeps a suspect
+    merged from several flights within the link limit of each flight's own suspect.
     """
     df = pd.DataFrame({"lab": labels, "n": pts[:, 0], "e": pts[:, 1]})
     g = df.groupby("lab")
