@@ -54,7 +54,7 @@ def sim_survey(tmp_path_factory):
     return d, summ, r
 
 
-def test_simulated_survey_accuracy(sim_survey):
+def test_simulated_survey_accuracy_sync_and_quality(sim_survey):
     d, summ, r = sim_survey
     m = _eval_module().evaluate(r.out_dir, d / "truth.geojson", radius_m=1.5)
     assert m["plants_seen"] >= 6
@@ -64,10 +64,7 @@ def test_simulated_survey_accuracy(sim_survey):
     assert m["cells_true"] >= 3
     assert m["cell_recall"] >= 0.6 and m["cell_precision"] >= 0.3, m
     assert m["suspect_precision"] >= 0.15, m
-
-
-def test_simulated_survey_sync_and_quality(sim_survey):
-    d, summ, r = sim_survey
+    # one test function, so a parallel run (pytest -n) renders the survey once, not per worker
     frames = pd.read_csv(r.out_dir / "frames.csv")
     truth = pd.read_csv(d / "truth_frames.csv")
     mm = frames.merge(truth, on="t_video_s")
