@@ -185,3 +185,21 @@ def test_large_field_is_generated_on_demand() -> None:
     r = f.render_window(corner[0] - 2.0, corner[1] - 2.0, 128, 128, 0.02)
     assert r.canopy_rgba.shape == (128, 128, 4)
     assert len(f._tiles) == 0  # nothing cached until tiles are asked for
+
+
+def test_row_azimuth_and_coordinates() -> None:
+    cfg = FieldConfig(layout=Layout(length_m=40.0, width_m=20.0, row_azimuth_deg=30.0))
+    f = Field(cfg)
+    rows = np.full(50, 7, np.int64)
+    p = f.plants(rows, np.arange(50, dtype=np.int64))
+    # plants of one row lie on a line at 30 deg clockwise from north (within the jitter)
+    slope = np.polyfit(p["north"], p["east"], 1)[0]
+    assert np.degrees(np.arctan(slope)) == pytest.approx(30.0, abs=1.0)
+    s, c = f.to_field(p["north"], p["east"])
+    np.testing.assert_allclose(s, p["s"], atol=1e-9)
+    np.testing.assert_allclose(c, p["c"], atol=1e-9)
+    assert np.abs(c - 7.5 * 0.76).max() < 0.03
+    corners = f.outline_ne()
+    assert f.contains(corners[:, 0], corners[:, 1], margin_m=1e-6).all()
+    x, y = corners[:, 1], corners[:, 0]
+    assert np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)) > 0  # CCW on the map
