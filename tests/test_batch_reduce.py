@@ -338,3 +338,14 @@ def test_a_crashed_task_is_reported_and_its_field_still_merged(client: Any, tmp_
     assert (tmp_path / "out" / "fields" / "script-alert-x-script-co").is_dir()
     html = (tmp_path / "out" / "report.html").read_text()
     assert "<script>" not in html and "&lt;script&gt;alert(&quot;x&quot;)&lt;/script&gt; &amp; co" in html
+
+
+def test_overwrite_recomputes_on_the_same_client(client: Any, tmp_path: Path) -> None:
+    from tarspot.batch.engine import run_batch
+
+    man = read_manifest(_write_flights(tmp_path), options_cls=FakeOptions)
+    man = type(man)(path=man.path, flights=man.flights[:2])
+    run_batch(man, tmp_path / "out", client=client, flight_fn=FLIGHT_FN)
+    res = run_batch(man, tmp_path / "out", client=client, flight_fn=FLIGHT_FN, overwrite=True)
+    assert [o.status for o in res.flights] == ["done", "done"]
+    assert sorted(_calls(tmp_path)) == ["A", "A", "B", "B"]

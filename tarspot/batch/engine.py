@@ -4,8 +4,8 @@ The same code path serves a LocalCluster and a remote scheduler: :func:`run_batc
 ``distributed.Client``. Tasks read inputs and write outputs by path, so on a cluster the manifest's
 paths and ``out_dir`` must be on storage every worker (and this client) sees under the same path.
 
-Keys are deterministic (``tarspot-flight-<id>-<fingerprint>``), so resubmitting within a session
-reuses a running task instead of duplicating it; tasks are submitted with ``pure=False`` semantics
+Keys are deterministic within a run (``tarspot-flight-<id>-<fingerprint>-<run token>``), so a retry
+or resubmission reuses one task instead of duplicating it; tasks are submitted with ``pure=False``
 (an explicit key, never a hash of the arguments).
 """
 
@@ -138,8 +138,14 @@ def _check_out_dir(out_dir: Path, *, overwrite: bool) -> None:
         )
 
 
-def flight_key(spec: FlightSpec, fingerprint: str, suffix: str = "") -> str:
-    return f"tarspot-flight-{spec.flight_id}-{fingerprint[:12]}{suffix}"
+def flight_key(spec: FlightSpec, fingerprint: str, token: str) -> str:
+    """The Dask key of a flight's task: named by flight, inputs and batch run.
+
+    Within a run the key is fixed, so Dask's retries after a lost worker and any resubmission
+    reuse one task; a new run (another token) never picks up a result an earlier run left on a
+    long-lived scheduler (e.g. before ``--overwrite`` or after outputs were deleted).
+    """
+    return f"tarspot-flight-{spec.flight_id}-{fingerprint[:10]}-{token}"
 
 
 def run_batch(
@@ -259,9 +265,9 @@ def run_batch(
             if plan:
                 flight_futures[spec.flight_id] = seg.submit_split(
                     client, spec, str(fdir), plan, token=token, force=overwrite,
-                    key=flight_key(spec, fp))
+                    key=flight_key(spec, fp, token))
             else:
-                key = flight_key(spec, fp)
+                key = flight_key(spec, fp, token)
                 flight_futures[spec.flight_id] = client.submit(
                     flight_fn, spec, str(fdir), token=token, task_key=key, force=overwrite,
                     key=key, pure=False)
@@ -304,7 +310,7 @@ def run_batch(
                     status.flights_done += 1
                 if o.ok:
                     # a finished flight counts all its frames even if the last event was dropped
-                    for k in [k for k in per_task if k.startswith(flight_key_prefix(o))]:
+                    for k in [k for k in per_task if task_flight.get(k) == fid]:
                         d, t = per_task[k]
                         per_task[k] = (t or d, t)
                     status.frames_done = sum(d for d, _ in per_task.values())
@@ -355,10 +361,6 @@ def run_batch(
     return BatchResult(flights=flights_in_order, fields=tuple(field_outcomes), outputs=outputs,
                        cluster=cluster, elapsed_s=time.monotonic() - t0,
                        flights_elapsed_s=t_flights)
-
-
-def flight_key_prefix(o: FlightOutcome) -> str:
-    return f"tarspot-flight-{o.flight_id}-"
 
 
 def _reduce_task(field: str, deps: Sequence[FlightOutcome], field_dir: str, *,

@@ -162,6 +162,7 @@ def _limit_threads() -> None:
     Dask's nanny already sets OMP/MKL/OpenBLAS to one thread; OpenCV's pool and numba's parallel
     LUT gather would otherwise each start one thread per core in every worker process, and N
     single-threaded workers on N cores would run N² threads. Outside a Dask worker: no change.
+    ``TARSPOT_TASK_THREADS`` overrides the budget (``0``: no limit).
     """
     try:
         from distributed import get_worker
@@ -169,6 +170,14 @@ def _limit_threads() -> None:
         nthreads = int(get_worker().state.nthreads)
     except (ImportError, ValueError, AttributeError):
         return
+    override = os.environ.get("TARSPOT_TASK_THREADS", "").strip()
+    if override:
+        try:
+            nthreads = int(override)
+        except ValueError:
+            log.warning("TARSPOT_TASK_THREADS=%r is not an integer: ignored", override)
+        if nthreads <= 0:
+            return
     try:
         import cv2
 
