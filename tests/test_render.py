@@ -315,3 +315,33 @@ def test_chapters_and_wide_lens(small_field: Field, tmp_path: Path) -> None:
     assert len(times) == s.n_frames
     np.testing.assert_allclose(np.diff(times), 1001 / 30000, atol=2e-3)
     assert s.camera == "hero8-wide"
+
+
+def test_yaw_rate_blurs_tangentially(small_field: Field) -> None:
+    """A pure yaw rate moves opposite image corners in opposite directions."""
+    sim = _over_patch(small_field, speed=0.0, wobble=0.0, yaw_rate=1.5)
+    cam = Camera.load("hero8-linear", resolution="360p")
+    rend = SurveyRenderer(Trajectory(sim.truth), small_field, cam, texel_m=0.01, shutter_s=1 / 60)
+    us = np.array([0.1, 0.9]) * cam.width
+    vs = np.array([0.5, 0.5]) * cam.height
+    du, dv = rend.image_motion_field(1.0, us, vs)
+    assert dv[0] * dv[1] < 0 and abs(dv).min() > 1.0 and abs(du).max() < 0.5 * abs(dv).min()
+    img, _ = rend.render(1.0)
+    sharp = SurveyRenderer(
+        Trajectory(sim.truth), small_field, cam, texel_m=0.01, shutter_s=1 / 60, motion_blur=False
+    ).render(1.0)[0]
+
+    def lap_var(x: np.ndarray) -> float:
+        g = cv2.cvtColor(x, cv2.COLOR_RGB2GRAY)
+        return float(cv2.Laplacian(g, cv2.CV_64F).var())
+
+    w3, h3 = cam.width // 3, cam.height // 3
+    mid = slice(h3, 2 * h3)
+    left, right, centre = slice(0, w3), slice(2 * w3, 3 * w3), slice(w3, 2 * w3)
+    ratio = {
+        k: lap_var(img[mid, c]) / lap_var(sharp[mid, c])
+        for k, c in (("left", left), ("right", right), ("centre", centre))
+    }
+    # the sides blurred, the centre (near the rotation axis) much less
+    assert ratio["left"] < 0.8 and ratio["right"] < 0.8, ratio
+    assert ratio["centre"] > ratio["left"] + 0.1 and ratio["centre"] > ratio["right"] + 0.1, ratio

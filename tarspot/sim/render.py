@@ -64,6 +64,7 @@ TRUTH_COLUMNS = (
     "r_rad_s",
 )
 GRAVITY_M_S2 = 9.80665
+_BLUR_REGIONS = 3  # motion blur is applied per region of a 3 x 3 grid (rotation blurs unevenly)
 SKY_RGB = (186.0, 202.0, 226.0)
 _SALT_CLOUD = 71
 
@@ -384,21 +385,26 @@ class SurveyRenderer:
         fy = cv2.warpAffine(my, self.up, size, flags=flags, borderMode=cv2.BORDER_REPLICATE)
         return fx, fy
 
-    def image_motion_px(self, t_sim: float) -> tuple[float, float]:
-        """Mean image displacement (du, dv) of ground points over the exposure."""
+    def image_motion_field(
+        self, t_sim: float, us: NDArray[np.float64], vs: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Image displacement (du, dv) px of the ground seen at pixels (us, vs) over the exposure.
+
+        Translation and all three body rates (a yaw rate blurs tangentially, so the field
+        varies across the image).
+        """
         dt = self.shutter_s * self.scale_clock
         ground = self.field.canopy_plane_m
         p = self.pose(t_sim)
         cam = self.cam
-        us = np.array([cam.cx, cam.width * 0.2, cam.width * 0.8, cam.cx, cam.cx])
-        vs = np.array([cam.cy, cam.cy, cam.cy, cam.height * 0.2, cam.height * 0.8])
+        zero = np.zeros(len(us))
         d = (
             cam.pixels_to_rays(us, vs)
             @ (R_nb(p["roll_rad"], p["pitch_rad"], p["yaw_rad"]) @ self.r_bc).T
         )
         h = float(self.ground_down_m - p["down_m"] - ground)
         if h <= 0.05:
-            return 0.0, 0.0
+            return zero, zero
         with np.errstate(invalid="ignore", divide="ignore"):
             t = h / d[:, 2]
         pts_n = p["north_m"] + t * d[:, 0]
@@ -418,11 +424,54 @@ class SurveyRenderer:
                 in_image=False,
             )
             out.append((u, v))
-        du = np.nanmean(out[1][0] - out[0][0])
-        dv = np.nanmean(out[1][1] - out[0][1])
-        if not (np.isfinite(du) and np.isfinite(dv)):
-            return 0.0, 0.0
-        return float(du), float(dv)
+        du = np.nan_to_num(out[1][0] - out[0][0])
+        dv = np.nan_to_num(out[1][1] - out[0][1])
+        return du, dv
+
+    def image_motion_px(self, t_sim: float) -> tuple[float, float]:
+        """Mean image displacement (du, dv) of ground points over the exposure."""
+        cam = self.cam
+        us = np.array([cam.cx, cam.width * 0.2, cam.width * 0.8, cam.cx, cam.cx])
+        vs = np.array([cam.cy, cam.cy, cam.cy, cam.height * 0.2, cam.height * 0.8])
+        du, dv = self.image_motion_field(t_sim, us, vs)
+        return float(du.mean()), float(dv.mean())
+
+    def _motion_blur(self, img: NDArray[np.uint8], t_sim: float) -> tuple[Any, float]:
+        """Blur each of 3 x 3 image regions along its own displacement; RMS blur length (px)."""
+        h, w = img.shape[:2]
+        n = _BLUR_REGIONS
+        ys = (np.arange(n) + 0.5) * h / n
+        xs = (np.arange(n) + 0.5) * w / n
+        gx, gy = np.meshgrid(xs, ys)
+        du, dv = self.image_motion_field(t_sim, gx.ravel(), gy.ravel())
+        lengths = np.hypot(du, dv)
+        rms = float(np.sqrt(np.mean(lengths**2)))
+        if lengths.max() < 0.5:
+            return img, rms
+        if lengths.max() - lengths.min() < 0.5 and np.ptp(du) < 0.5 and np.ptp(dv) < 0.5:
+            kern = _motion_kernel(float(du.mean()), float(dv.mean()))
+            return cv2.filter2D(img, -1, kern, borderType=cv2.BORDER_REFLECT), rms
+        out = np.empty_like(img)
+        m = int(math.ceil(lengths.max() / 2)) + 2  # margin: the kernel's reach
+        edges_y = np.linspace(0, h, n + 1).round().astype(int)
+        edges_x = np.linspace(0, w, n + 1).round().astype(int)
+        for i in range(n):
+            for j in range(n):
+                y0, y1, x0, x1 = edges_y[i], edges_y[i + 1], edges_x[j], edges_x[j + 1]
+                k = i * n + j
+                if lengths[k] < 0.5:
+                    out[y0:y1, x0:x1] = img[y0:y1, x0:x1]
+                    continue
+                a0, a1 = max(y0 - m, 0), min(y1 + m, h)
+                b0, b1 = max(x0 - m, 0), min(x1 + m, w)
+                blurred = cv2.filter2D(
+                    img[a0:a1, b0:b1],
+                    -1,
+                    _motion_kernel(float(du[k]), float(dv[k])),
+                    borderType=cv2.BORDER_REFLECT,
+                )
+                out[y0:y1, x0:x1] = blurred[y0 - a0 : y1 - a0, x0 - b0 : x1 - b0]
+        return out, rms
 
     # ------------------------------------------------------------ rendering
 
@@ -494,10 +543,7 @@ class SurveyRenderer:
         # motion blur (after the smooth gain, which commutes with it to first order), then noise
         blur_px = 0.0
         if self.motion_blur:
-            du, dv = self.image_motion_px(t_sim)
-            blur_px = math.hypot(du, dv)
-            if blur_px >= 0.5:
-                img = cv2.filter2D(img, -1, _motion_kernel(du, dv), borderType=cv2.BORDER_REFLECT)
+            img, blur_px = self._motion_blur(img, t_sim)
         if self.noise_sigma > 0:
             oy, ox = (int(x) for x in self._rng.integers(0, 64, 2))
             img = cv2.add(img, self._noise_pos[oy : oy + h, ox : ox + w])
