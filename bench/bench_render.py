@@ -45,8 +45,8 @@ def survey_pass(duration_s: float, *, speed: float = 5.0, agl: float = 10.0) -> 
     df = pd.DataFrame(
         {
             "t_s": t,
-            "north_m": -60.0 + speed * t,
-            "east_m": np.zeros_like(t),
+            "north_m": 8.0 + speed * t,
+            "east_m": np.full_like(t, 25.0),
             "down_m": np.full_like(t, -agl),
             "vn_m_s": np.full_like(t, speed),
             "ve_m_s": np.zeros_like(t),
