@@ -661,30 +661,6 @@ def _camera_telemetry(
 # ---------------------------------------------------------------------- survey
 
 
-def _deterministic_writer_class() -> type:
-    """GoProWriter whose x264 output is bit-reproducible.
-
-    With macroblock-tree rate control the bundled libx264 gives run-to-run different bitstreams
-    for identical input (measured: 3-21 of 21 decoded frames differ, even with threads=1);
-    ``no-mbtree`` makes it repeatable at a few percent of bitrate. GoProWriter has no option for
-    encoder parameters yet, so the x264 parameters are amended before the encoder opens (it
-    opens on the first frame).
-    """
-    from tarspot.video.gopro_write import GoProWriter
-
-    class DeterministicGoProWriter(GoProWriter):
-        def _open_chapter(self) -> Any:
-            ch = super()._open_chapter()
-            if self.codec == "h264":
-                cc = ch.stream.codec_context
-                opts = dict(cc.options)
-                opts["x264-params"] = (opts.get("x264-params", "") + ":no-mbtree=1").lstrip(":")
-                cc.options = opts
-            return ch
-
-    return DeterministicGoProWriter
-
-
 def _choose_texel(
     traj: Trajectory, cam: Camera, field: Field, t_sim: NDArray[np.float64], ground_down_m: float
 ) -> float:
@@ -772,7 +748,7 @@ def render_survey(
         Replace existing outputs.
     deterministic : bool
         Bit-reproducible H.264 (x264 without macroblock-tree rate control; see
-        :func:`_deterministic_writer_class`).
+        ``GoProWriter(reproducible=True)``).
 
     Returns
     -------
@@ -848,9 +824,9 @@ def render_survey(
     utc_at_video0 = float(result.utc_start_s) + clock_offset_s
     rng = np.random.default_rng([seed, sim_seed, 3])
     lens_mode = "W" if "wide" in cam.name.lower() else "L"
-    writer_cls = _deterministic_writer_class() if deterministic else GoProWriter
-    writer = writer_cls(
+    writer = GoProWriter(
         video_path,
+        reproducible=deterministic,
         width=cam.width,
         height=cam.height,
         fps=q_fps,

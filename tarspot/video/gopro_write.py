@@ -258,6 +258,11 @@ class GoProWriter:
         What a camera without lock repeats before its first fix (it remembers an old position).
     overwrite : bool
         Replace existing outputs (and stale higher chapters of the same recording).
+    reproducible : bool
+        Bit-identical H.264 for identical frames. The bundled libx264 is not run-to-run
+        deterministic with macroblock-tree rate control (measured: 3-21 of 21 decoded frames
+        differed between runs, even with threads=1); this turns it off (``no-mbtree``) at a cost
+        of a few percent of bitrate. Used for the bundled sample and tests.
     """
 
     def __init__(
@@ -286,8 +291,10 @@ class GoProWriter:
         imu_temperature_c: float = 41.0,
         last_known_position: tuple[float, float, float] | None = None,
         overwrite: bool = True,
+        reproducible: bool = False,
     ) -> None:
         self.path = Path(path)
+        self.reproducible = bool(reproducible)
         if not (isinstance(width, int) and isinstance(height, int)) or width < 16 or height < 16:
             raise InputError(f"frame size must be integers >= 16, got {width}x{height}")
         if width % 2 or height % 2:
@@ -397,6 +404,8 @@ class GoProWriter:
         if created is not None:
             container.metadata["creation_time"] = created
         gop = f"keyint={self.gop}:min-keyint={self.gop}:scenecut=0"
+        if self.reproducible and self.codec == "h264":
+            gop += ":no-mbtree=1"
         if self.codec == "h264":
             options = {"crf": str(self.crf), "preset": self.preset, "x264-params": gop}
             stream = container.add_stream("libx264", rate=self.fps, options=options)
