@@ -35,6 +35,32 @@ def _check_new(paths: list[Path | None], overwrite: bool) -> None:
             raise OutputExistsError(f"{p} exists (use --overwrite to replace it)")
 
 
+def _check_video_options(kw: dict[str, Any]) -> None:
+    """Validate the renderer's options before simulating, so a typo does not cost a simulation
+    and leave a half set of outputs (the log written, no video) behind."""
+    import math
+
+    from tarspot.geo.camera import Camera
+    from tarspot.sim.field import FieldConfig
+
+    fps = kw["fps"]
+    if not (math.isfinite(fps) and fps > 0):
+        raise InputError(f"--fps must be a positive number of frames per second (got {fps})")
+    chapter_s = kw["chapter_s"]
+    if chapter_s is not None:
+        if not (math.isfinite(chapter_s) and chapter_s > 0):
+            raise InputError(f"--chapter-s must be positive seconds (got {chapter_s})")
+        from tarspot.video.gopro_write import chapter_path
+
+        chapter_path(kw["video"], 1)  # a GoPro name is needed to number the chapters
+    cam = Camera.load(kw["camera"], resolution=kw["resolution"])
+    if cam.width % 2 or cam.height % 2:
+        raise InputError(
+            f"--resolution must be even for H.264 4:2:0 (got {cam.width}x{cam.height})"
+        )
+    FieldConfig.load(kw["field_spec"])
+
+
 def write_truth(truth: Any, path: Path, *, overwrite: bool = True) -> Path:
     """Truth table as CSV (any other suffix than .parquet) or Parquet."""
     from tarspot.atomic import atomic_open, atomic_path
@@ -123,6 +149,8 @@ def command(**kw: Any) -> None:
     if out.suffix.lower() not in (".bin", ".log", ".ulg", ".mcap", ".csv"):
         raise InputError(f"{out}: unknown log extension (use .bin, .log, .ulg, .mcap or .csv)")
     _check_new([out, kw["truth"], kw["summary"], kw["video"], kw["truth_geojson"]], kw["overwrite"])
+    if kw["video"]:
+        _check_video_options(kw)
     from tarspot.logs import write_flight
     from tarspot.sim.run import simulate
 
