@@ -40,3 +40,48 @@ def test_simulate_bad_video_option_fails_before_writing_the_log(tmp_path, capsys
     assert "Traceback" not in err
     assert not log.exists()
     assert not (tmp_path / "survey.mp4").exists()
+
+
+def _tiny_mp4(path) -> None:
+    import av
+    import numpy as np
+
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx264", rate=10)
+        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+        for i in range(10):
+            img = np.full((48, 64, 3), 20 * i, np.uint8)
+            for pkt in s.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                c.mux(pkt)
+        for pkt in s.encode():
+            c.mux(pkt)
+
+
+def test_video_errors_say_what_the_file_is(tmp_path) -> None:
+    # Was: "not a readable video ([Errno 1094995529] Invalid data found when processing input: ...)"
+    # for a cut recording and for swapped VIDEO/LOG arguments; a PNG given as the video was
+    # opened as a one-frame video and failed later with "no trigger matched a frame".
+    import cv2
+    import numpy as np
+
+    from tarspot.errors import FormatError
+    from tarspot.video.reader import open_video
+
+    mp4 = tmp_path / "clip.mp4"
+    _tiny_mp4(mp4)
+    assert open_video(mp4).n_frames_estimate == 10
+    data = mp4.read_bytes()
+    moov = data.find(b"moov") - 4
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[:moov] if moov > 8 else data[: len(data) // 2])
+    if data.find(b"moov") > data.find(b"mdat"):  # moov at the end: the cut file has no index
+        with pytest.raises(FormatError, match="no 'moov' box"):
+            open_video(cut)
+    png = tmp_path / "frame.png"
+    cv2.imwrite(str(png), np.zeros((48, 64, 3), np.uint8))
+    with pytest.raises(FormatError, match="still image, not a video"):
+        open_video(png)
+    log = tmp_path / "00000042.log"  # what detect_format recognises as a DataFlash text log
+    log.write_text("FMT, 128, 89, FMT, BBnNZ, Type,Length,Name,Format,Columns\n")
+    with pytest.raises(FormatError, match=r"flight log \(dataflash-text\): give the video first"):
+        open_video(log)

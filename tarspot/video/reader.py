@@ -189,8 +189,11 @@ class Video:
             try:
                 c = av.open(str(p))
             except (av.error.FFmpegError, OSError) as exc:
-                raise FormatError(f"{p}: not a readable video ({exc})") from exc
+                raise FormatError(f"{p}: not a readable video ({_why_not_video(p, exc)})") from exc
             with c:
+                fmt_name = str(getattr(c.format, "name", "") or "")
+                if fmt_name == "image2" or fmt_name.endswith("_pipe"):
+                    raise FormatError(f"{p}: is a still image, not a video")
                 if not c.streams.video:
                     raise FormatError(f"{p}: has no video stream")
                 s = c.streams.video[0]
@@ -431,7 +434,9 @@ class Video:
         try:
             container = av.open(str(ch.path))
         except (av.error.FFmpegError, OSError) as exc:
-            raise FormatError(f"{ch.path}: not a readable video ({exc})") from exc
+            raise FormatError(
+                f"{ch.path}: not a readable video ({_why_not_video(ch.path, exc)})"
+            ) from exc
         with container:
             s = container.streams.video[0]
             s.thread_type = "AUTO"
@@ -711,6 +716,55 @@ def _boxes(buf: bytes, pos: int, end: int) -> Iterator[tuple[bytes, int, int]]:
             return
         yield kind, pos + hdr, pos + size
         pos += size
+
+
+def _top_level_boxes(path: Path) -> list[tuple[bytes, int, int]] | None:
+    """(kind, offset, size) of an ISO-BMFF file's top-level boxes; None if it is not one.
+
+    A box running past the end of the file is listed with its declared size (a cut file).
+    """
+    out: list[tuple[bytes, int, int]] = []
+    size_total = path.stat().st_size
+    with open(path, "rb") as fh:
+        pos = 0
+        while pos + 8 <= size_total and len(out) < 10000:
+            fh.seek(pos)
+            hdr = fh.read(16)
+            size, kind = struct.unpack(">I4s", hdr[:8])
+            if size == 1 and len(hdr) >= 16:
+                size = struct.unpack(">Q", hdr[8:16])[0]
+            elif size == 0:
+                size = size_total - pos
+            if size < 8 or not kind.isalnum() and kind not in (b"free", b"skip"):
+                break
+            out.append((kind, pos, size))
+            pos += size
+    if not out or out[0][0] not in (b"ftyp", b"free", b"skip", b"mdat", b"moov", b"wide"):
+        return None
+    return out
+
+
+def _why_not_video(path: Path, exc: BaseException) -> str:
+    """A user-facing reason why FFmpeg could not open ``path`` (what the file is instead)."""
+    path = Path(path)
+    try:
+        boxes = _top_level_boxes(path)
+        if boxes is not None:
+            kinds = [k for k, _, _ in boxes]
+            if b"moov" not in kinds:
+                return (
+                    "MP4 without its index (no 'moov' box): the recording was cut before the "
+                    "camera finished writing it"
+                )
+            return "damaged MP4"
+        from tarspot.logs import detect_format
+
+        fmt = detect_format(path)
+        return f"it is a flight log ({fmt}): give the video first, then the log"
+    except (OSError, struct.error, InputError, FormatError):
+        pass
+    reason = getattr(exc, "strerror", None)
+    return str(reason) if reason else type(exc).__name__
 
 
 def _read_moov(path: str | Path) -> bytes | None:
