@@ -134,8 +134,10 @@ def _write_flights(tmp: Path, *, die_once: bool = False, south: str = "south") -
 def client():
     from distributed import Client, LocalCluster
 
+    # dashboard_address=None would still bind :8787 (distributed 2026.11); a free port does not
+    # collide with the other test process under pytest-xdist
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                      dashboard_address=None) as cluster, Client(cluster) as c:
+                      dashboard_address=":0") as cluster, Client(cluster) as c:
         yield c
 
 
