@@ -85,3 +85,20 @@ def test_video_errors_say_what_the_file_is(tmp_path) -> None:
     log.write_text("FMT, 128, 89, FMT, BBnNZ, Type,Length,Name,Format,Columns\n")
     with pytest.raises(FormatError, match=r"flight log \(dataflash-text\): give the video first"):
         open_video(log)
+
+
+def test_sync_unknown_camera_fails_before_reading_the_log(tmp_path, capsys) -> None:
+    # Was: the log was read and the video aligned (progress bars and all) before the typo in
+    # --camera was noticed. The log here is not even a log: the camera check comes first.
+    mp4 = tmp_path / "clip.mp4"
+    _tiny_mp4(mp4)
+    log = tmp_path / "flight.bin"
+    log.write_bytes(b"not read")
+    code, out, err = run(
+        capsys, "sync", str(mp4), str(log), "--overlap", "0.5", "--camera", "hero9-nope",
+        "--out", str(tmp_path / "frames.csv"),
+    )  # fmt: skip
+    assert code == 2
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines == [lines[-1]] and "camera 'hero9-nope'" in lines[-1], err
+    assert not (tmp_path / "frames.csv").exists()

@@ -100,6 +100,12 @@ def command(
         raise OutputExistsError(f"{plot} exists (use --overwrite to replace it)")
     show = verbosity().progress
     v = open_video(video)
+    camera = None
+    if camera_spec is not None and not no_frames:
+        from tarspot.geo.camera import Camera
+
+        # before the (long) log read and alignment, so a typo fails at once
+        camera = Camera.load(camera_spec, width=v.width, height=v.height)
     with ProgressBar("reading log", enabled=show) as bar:
         flight = read_flight(log, progress=bar)
     with ProgressBar(f"sync ({method})", enabled=show) as bar:
@@ -114,11 +120,6 @@ def command(
         u = flight.utc_offset_s
         result["video_start_utc"] = _iso(float(al.to_log(v.start_s)) + u)
     if not no_frames:
-        camera = None
-        if camera_spec is not None:
-            from tarspot.geo.camera import Camera
-
-            camera = Camera.load(camera_spec, width=v.width, height=v.height)
         if every_s is None and distance_m is None and overlap is None:
             every_s = 1.0
         times = select_frames(
