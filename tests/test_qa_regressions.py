@@ -102,3 +102,16 @@ def test_sync_unknown_camera_fails_before_reading_the_log(tmp_path, capsys) -> N
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert lines == [lines[-1]] and "camera 'hero9-nope'" in lines[-1], err
     assert not (tmp_path / "frames.csv").exists()
+
+
+def test_mcap_cut_inside_first_chunk_says_so(tmp_path, capsys) -> None:
+    # Was: "damaged MCAP (EndOfFile: )" - an empty reason for a log cut in its first chunk.
+    log = tmp_path / "short.mcap"
+    code, _, _ = run(capsys, "-q", "simulate", "--duration", "2", "--out", str(log))
+    assert code == 0
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(log.read_bytes()[: log.stat().st_size // 3])
+    code, out, err = run(capsys, "info", str(cut))
+    assert code == 2
+    assert "before its first complete chunk" in err and "nothing readable" in err
+    assert "EndOfFile: )" not in err and len(err.strip().splitlines()) == 1

@@ -507,7 +507,11 @@ def read_mcap(path: Path, *, progress: ProgressFn | None = None) -> Flight:
                 break
             except Exception as e:
                 if n_msgs == 0 and not channels:
-                    raise FormatError(f"{path}: damaged MCAP ({type(e).__name__}: {e})") from e
+                    why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+                    raise FormatError(
+                        f"{path}: MCAP cut or damaged before its first complete chunk of "
+                        f"messages (read {good_pos} of {size} bytes; {why}): nothing readable"
+                    ) from e
                 truncated = True
                 warnings.append(
                     f"MCAP ends early or is damaged ({type(e).__name__}); read {good_pos} of {size} bytes"
