@@ -115,3 +115,31 @@ def test_mcap_cut_inside_first_chunk_says_so(tmp_path, capsys) -> None:
     assert code == 2
     assert "before its first complete chunk" in err and "nothing readable" in err
     assert "EndOfFile: )" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_calibrate_refuses_existing_output_before_fitting(tmp_path, capsys, monkeypatch) -> None:
+    # Was: all spaces were fitted (progress bar to 100 %) and only then "exists" was reported.
+    import cv2
+    import numpy as np
+
+    import tarspot.color.calibrate as cal
+
+    img = np.zeros((40, 40, 3), np.uint8)
+    img[:, :20] = (40, 160, 40)  # green leaf (BGR)
+    img[:, 20:] = (90, 170, 200)  # straw-tan dry leaf (BGR)
+    mask = np.zeros((40, 40), np.uint8)
+    mask[:, 20:] = 255
+    cv2.imwrite(str(tmp_path / "leaf.png"), img)
+    cv2.imwrite(str(tmp_path / "leaf_dry.png"), mask)
+    args = ["-q", "calibrate", "--pair", str(tmp_path / "leaf.png"), str(tmp_path / "leaf_dry.png"),
+            "--space", "lab", "--name", "f7", "--out", str(tmp_path / "thr")]  # fmt: skip
+    code, _, err = run(capsys, *args)
+    assert code == 0, err
+    assert (tmp_path / "thr" / "f7.toml").exists()
+
+    def no_fit(*a, **k):
+        raise AssertionError("fitted although the output exists")
+
+    monkeypatch.setattr(cal, "calibrate", no_fit)
+    code, _, err = run(capsys, *args)
+    assert code == 2 and "f7.toml exists" in err and "Traceback" not in err

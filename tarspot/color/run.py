@@ -430,6 +430,16 @@ def calibrate_files(
         raise InputError(
             "nothing to calibrate from: give labelled images (--pair / --labelme) or --import"
         )
+    out = Path(out_dir)
+    if write and not overwrite and import_path is None:
+        # the fitted names are known up front: refuse before the (long) fit, not after it
+        names = [name] if len(spaces) == 1 else [f"{name}_{sp}" for sp in spaces]
+        planned = [out / f"{nm}.toml" for nm in names]
+        if write_createmask:
+            planned += [out / f"createMask_{nm}.m" for nm in names]
+        for p in planned:
+            if p.exists():
+                raise OutputExistsError(f"{p} exists (use --overwrite to replace it)")
     tr = load_labelled(train, positive_labels=positive_labels)
     va = load_labelled(validate, positive_labels=positive_labels)
     fits: list[SpaceFit] = []
@@ -460,7 +470,6 @@ def calibrate_files(
                 progress=progress,
             )
         )
-    out = Path(out_dir)
     targets: list[tuple[Any, Path, str]] = []
     for f in fits:
         targets.append((f.set, out / f"{f.set.name}.toml", "toml"))
