@@ -45,6 +45,7 @@ class LazyGroup(click.Group):
             return click.Command(cmd_name, help=short, short_help=short)
         module = importlib.import_module(module_name)
         cmd: click.Command = module.command
+        _add_verbosity_options(cmd)
         return cmd
 
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
@@ -59,10 +60,67 @@ class Verbosity:
     def __init__(self, verbose: int, quiet: bool) -> None:
         self.verbose = verbose
         self.quiet = quiet
+        self.handler: logging.Handler | None = None
 
     @property
     def progress(self) -> bool:
         return not self.quiet
+
+    def level(self) -> int:
+        if self.quiet:
+            return logging.ERROR
+        if self.verbose >= 2:
+            return logging.DEBUG
+        if self.verbose == 1:
+            return logging.INFO
+        return logging.WARNING
+
+    def apply(self) -> None:
+        """Push the current level to the command's log handler."""
+        if self.handler is not None:
+            lvl = self.level()
+            self.handler.setLevel(lvl)
+            logger = logging.getLogger("tarspot")
+            logger.setLevel(min(lvl, logger.level or lvl))
+
+
+def _set_quiet(ctx: click.Context, _param: click.Parameter, value: bool) -> None:
+    if value:
+        v = verbosity(ctx)
+        v.quiet = True
+        v.apply()
+
+
+def _set_verbose(ctx: click.Context, _param: click.Parameter, value: int) -> None:
+    if value:
+        v = verbosity(ctx)
+        v.verbose += value
+        v.apply()
+
+
+def _add_verbosity_options(cmd: click.Command) -> None:
+    """Accept ``-q``/``-v`` after the command name too (``tarspot analyze ... -q``)."""
+    names = {opt for p in cmd.params for opt in getattr(p, "opts", [])}
+    if "-q" not in names and "--quiet" not in names:
+        cmd.params.append(
+            click.Option(
+                ["-q", "--quiet"],
+                is_flag=True,
+                expose_value=False,
+                callback=_set_quiet,
+                help="No progress or info on stderr (same as tarspot -q).",
+            )
+        )
+    if "-v" not in names and "--verbose" not in names:
+        cmd.params.append(
+            click.Option(
+                ["-v", "--verbose"],
+                count=True,
+                expose_value=False,
+                callback=_set_verbose,
+                help="More detail on stderr; -v shows tracebacks (same as tarspot -v).",
+            )
+        )
 
 
 @click.group(
@@ -80,15 +138,8 @@ def cli(ctx: click.Context, verbose: int, quiet: bool) -> None:
     Finds dry maize leaves (the visible symptom of the tar spot complex) with MATLAB-exact colour
     thresholds, georeferences them from the autopilot log, and reports how good the flight was.
     """
-    ctx.obj = Verbosity(verbose, quiet)
-    level = logging.WARNING
-    if quiet:
-        level = logging.ERROR
-    elif verbose >= 2:
-        level = logging.DEBUG
-    elif verbose == 1:
-        level = logging.INFO
-    _configure_logging(ctx, level)
+    v = ctx.obj = Verbosity(verbose, quiet)
+    v.handler = _configure_logging(ctx, v.level())
 
 
 class _StderrProxy:
@@ -101,7 +152,7 @@ class _StderrProxy:
         sys.stderr.flush()
 
 
-def _configure_logging(ctx: click.Context, level: int) -> None:
+def _configure_logging(ctx: click.Context, level: int) -> logging.Handler:
     """Log tarspot's messages to stderr at ``level`` for this command only.
 
     Only the ``tarspot`` logger is touched (never the root logger), and the previous state is
@@ -130,6 +181,7 @@ def _configure_logging(ctx: click.Context, level: int) -> None:
             lg.setLevel(lvl)
 
     ctx.call_on_close(restore)
+    return handler
 
 
 def verbosity(ctx: click.Context | None = None) -> Verbosity:
