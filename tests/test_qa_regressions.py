@@ -143,3 +143,39 @@ def test_calibrate_refuses_existing_output_before_fitting(tmp_path, capsys, monk
     monkeypatch.setattr(cal, "calibrate", no_fit)
     code, _, err = run(capsys, *args)
     assert code == 2 and "f7.toml exists" in err and "Traceback" not in err
+
+
+def test_report_says_when_the_map_omits_suspects_and_how_many_frames_were_analyzed() -> None:
+    # Was: the map silently drew only the first 200 suspects, the severity caption gave no
+    # limits, and the report never said how many frames were analyzed (stdout did).
+    import numpy as np
+    import pandas as pd
+
+    from tarspot import detect as D
+    from tarspot import quality as Q
+    from tarspot.geo.earth import Origin
+    from tarspot.logs.synth import demo_flight
+    from tarspot.report import render_report
+
+    fl = demo_flight(20.0, rate_hz=20.0)
+    n = 230
+    rng = np.random.default_rng(1)
+    sus = pd.DataFrame({"suspect_id": np.arange(1, n + 1), "lat_deg": 40.0641, "lon_deg": -88.196,
+                        "north_m": rng.uniform(0, 20, n), "east_m": rng.uniform(0, 10, n),
+                        "sigma_m": 2.0, "spread_m": 0.1, "n_hits": 2, "n_frames": 2,
+                        "score_max": 0.3, "score_mean": 0.2, "area_m2_max": 0.02, "best_frame": 10,
+                        "best_t_video_s": 1.0, "first_t_log_s": 3.0, "last_t_log_s": 4.0,
+                        "status": "confirmed"})  # fmt: skip
+    frames = pd.DataFrame({"t_video_s": np.arange(20) * 0.5, "blur_ratio": 1.0, "rate_rad_s": 0.1,
+                           "north_m": np.arange(20.0), "east_m": 0.0, "score_lab": 0.001})  # fmt: skip
+    q = Q.assess(fl, frames=frames.assign(blur_varlap=50.0, usable=True))
+    html = render_report(
+        summary={"video": "v.mp4", "log": "f.bin", "suspects": n, "frames_kept": 7,
+                 "severity_class1_limit": 0.0024},  # fmt: skip
+        quality=q, suspects=sus, detections=pd.DataFrame({"frame_index": [], "blob": []}),
+        grid_df=pd.DataFrame(), grid=D.GridSpec(cell_m=5.0),
+        origin=Origin(40.064, -88.196, 220.0, "wgs84"), frames=frames, footprints=[], flight=fl,
+    )  # fmt: skip
+    assert f"200 highest-priority of {n} suspects" in html
+    assert "Class 1 starts at 0.24 % dry area" in html
+    assert "frames analyzed (sharpest per ground cell)" in html

@@ -39,6 +39,10 @@ code{background:#f4f4f4;padding:0 3px}
 """
 
 
+#: Suspects drawn on the SVG map (highest priority first); the exports hold all of them.
+_MAP_SUSPECTS = 200
+
+
 def _num(v: Any, digits: int = 3) -> str:
     if v is None:
         return "–"
@@ -112,8 +116,15 @@ def render_report(
 
     # ------------------------------------------------------------ map
     parts.append("<h2>Map</h2>")
-    parts.append("<p class='muted'>Local metres about the autopilot origin, north up. Cells: dry-leaf area "
-                 "share class 0–3; dashed circles: 1-σ position uncertainty of each suspect; grey: frame footprints.</p>")
+    map_cap = ("Local metres about the autopilot origin, north up. Cells: dry-leaf area "
+               "share class 0–3; dashed circles: 1-σ position uncertainty of each suspect; grey: frame footprints.")
+    c1 = summary.get("severity_class1_limit")
+    if isinstance(c1, (int, float)) and np.isfinite(c1):
+        map_cap += f" Class 1 starts at {float(c1) * 100:.2g} % dry area of the observed cell."
+    if len(suspects) > _MAP_SUSPECTS:
+        map_cap += (f" The map draws the {_MAP_SUSPECTS} highest-priority of {len(suspects)} suspects; "
+                    "all are in suspects.geojson and suspects.csv.")
+    parts.append(f"<p class='muted'>{escape(map_cap)}</p>")
     pos = flight.position
     track = np.column_stack([pos["north_m"].to_numpy(float), pos["east_m"].to_numpy(float)]) if len(pos) else np.zeros((0, 2))
     if len(track) > 4000:
@@ -126,7 +137,7 @@ def render_report(
             sev.append(int(rec["severity"]))
             ctitles.append(f"cell {rec['cell_i']},{rec['cell_j']}: dry {rec['dry_frac'] * 100:.2f}% of "
                            f"{rec['observed_m2']:.0f} m² seen, {rec['n_looks']} looks, class {rec['severity']}")
-    top = suspects.head(200)
+    top = suspects.head(_MAP_SUSPECTS)
     layers = MapLayers(
         track=track,
         footprints=list(footprints)[:1500],
@@ -158,6 +169,7 @@ def render_report(
         "duration [s]": quality.duration_s,
         "distance flown [m]": quality.distance_m,
         "frames sampled / usable / failed to decode": f"{quality.frames_sampled} / {quality.frames_usable} / {quality.frames_failed}",
+        "frames analyzed (sharpest per ground cell)": summary.get("frames_kept", "–"),
         "ground coverage [m²]": quality.coverage_m2,
     }
     if quality.blur is not None:
