@@ -552,12 +552,42 @@ def frame_cell_coverage(
 
 @dataclass(frozen=True)
 class SeverityClasses:
-    """Dry-leaf area fraction limits for severity classes 1, 2, 3 (class 0 below the first)."""
+    """Dry-leaf area fraction limits for severity classes 1, 2, 3 (class 0 below the first).
+
+    ``background_k`` > 0 makes the class-1 limit adapt to the survey's own colour false-positive
+    level: the paper's colour sets also accept sunlit soil and residue between leaves, which gives
+    every observed cell a small dry fraction whose level depends on light, soil and GSD (measured
+    0.0003-0.0006 in the 4-6 m simulator surveys, 0.0012 in ``sample_data`` at 8 m; docs/analyze.md).
+    That background is estimated as the ``background_q`` quantile of the cells' dry fractions (most
+    cells of a field are healthy), and class 1 starts at ``max(limits[0], background_k x
+    background)``, never above ``limits[1]`` (so a heavily diseased field cannot raise it past class
+    2's limit). 0 = fixed limits.
+    """
 
     limits: tuple[float, float, float] = (0.001, 0.01, 0.05)
+    background_k: float = 0.0
+    background_q: float = 0.4
+    min_background_cells: int = 5
 
-    def classify(self, frac: np.ndarray) -> np.ndarray:
-        return np.searchsorted(np.asarray(self.limits), np.asarray(frac, float), side="right")
+    def class1_limit(self, background: float = 0.0) -> float:
+        """The effective class-1 limit for a survey whose background dry fraction is given."""
+        lo, mid = float(self.limits[0]), float(self.limits[1])
+        if self.background_k <= 0 or not math.isfinite(background):
+            return lo
+        return min(max(lo, self.background_k * float(background)), mid)
+
+    def background(self, frac: np.ndarray) -> float:
+        """Background dry fraction of a survey: the ``background_q`` quantile of its cells."""
+        f = np.asarray(frac, float)
+        f = f[np.isfinite(f)]
+        if self.background_k <= 0 or len(f) < self.min_background_cells:
+            return 0.0
+        return float(np.quantile(f, self.background_q))
+
+    def classify(self, frac: np.ndarray, background: float = 0.0) -> np.ndarray:
+        lim = np.array(self.limits, float)
+        lim[0] = self.class1_limit(background)
+        return np.searchsorted(lim, np.asarray(frac, float), side="right")
 
 
 def severity_grid(
@@ -572,10 +602,15 @@ def severity_grid(
 ) -> pd.DataFrame:
     """Combine per-frame cell contributions (:func:`frame_cell_coverage`) into the severity grid.
 
-    ``dry_frac`` = Σ dry area / Σ observed area over all looks (so a cell seen five times is an
-    average of five views, not five times the disease). Cells whose best single look covers less
-    than ``min_observed_frac`` of the cell are left out (edges of the swath). Returns
-    :data:`GRID_COLUMNS`.
+    ``dry_frac`` = Σ dry area / Σ observed area over the cell's looks (frames that saw at least
+    ``min_look_frac`` of it), so a cell seen five times is an average of five views, not five
+    times the disease. Slivers seen at a frame's border (less than ``min_look_frac`` of the cell)
+    are left out of the average when the cell has at least one look: a few dry-coloured pixels in
+    a sliver of a few m² gave cells at the swath edge a high dry fraction no full view confirmed.
+    Cells without a look use all their slivers. Cells whose best single look covers less than
+    ``min_observed_frac`` of the cell are left out (edges of the swath). Severity classes come
+    from ``classes`` (see :class:`SeverityClasses` for the survey-adaptive class-1 limit, whose
+    value is stored in ``attrs["class1_limit"]`` of the result). Returns :data:`GRID_COLUMNS`.
     """
     classes = classes or SeverityClasses()
     if len(cells) == 0:
@@ -586,16 +621,26 @@ def severity_grid(
     ].sum()
     per_look["look_frac"] = per_look["observed_m2"] / cell_area
     per_look["is_look"] = per_look["look_frac"] >= min_look_frac
+    per_look["look_obs"] = per_look["observed_m2"].where(per_look["is_look"], 0.0)
+    per_look["look_dry"] = per_look["dry_m2"].where(per_look["is_look"], 0.0)
     g = per_look.groupby(["cell_i", "cell_j"], as_index=False).agg(
-        observed_m2=("observed_m2", "sum"),
-        dry_m2=("dry_m2", "sum"),
+        all_obs=("observed_m2", "sum"),
+        all_dry=("dry_m2", "sum"),
+        look_obs=("look_obs", "sum"),
+        look_dry=("look_dry", "sum"),
         observed_frac=("look_frac", "max"),
         n_looks=("is_look", "sum"),
     )
     g = g[g["observed_frac"] >= min_observed_frac].reset_index(drop=True)
+    has_look = g["n_looks"] > 0
+    g["observed_m2"] = g["look_obs"].where(has_look, g["all_obs"])
+    g["dry_m2"] = g["look_dry"].where(has_look, g["all_dry"])
     g["observed_frac"] = g["observed_frac"].clip(upper=1.0)
     g["dry_frac"] = g["dry_m2"] / g["observed_m2"].where(g["observed_m2"] > 0)
-    g["severity"] = classes.classify(g["dry_frac"].fillna(0.0).to_numpy()).astype(np.int64)
+    frac = g["dry_frac"].fillna(0.0).to_numpy()
+    # background from well-seen cells only: swath-edge cells seen in part of one look are noisy
+    bg = classes.background(frac[(has_look & (g["observed_frac"] >= 0.5)).to_numpy()])
+    g["severity"] = classes.classify(frac, bg).astype(np.int64)
     n, e = grid.centres(g["cell_i"].to_numpy(), g["cell_j"].to_numpy())
     g["north_m"], g["east_m"] = n, e
     lat, lon, _ = ned_to_geodetic(n, e, np.zeros_like(n), origin)
@@ -607,7 +652,10 @@ def severity_grid(
         cnt = pd.DataFrame({"cell_i": si, "cell_j": sj}).value_counts()
         idx = pd.MultiIndex.from_arrays([g["cell_i"], g["cell_j"]])
         g["n_suspects"] = cnt.reindex(idx).fillna(0).to_numpy().astype(np.int64)
-    return g[list(GRID_COLUMNS)]
+    out = g[list(GRID_COLUMNS)].copy()
+    out.attrs["background_dry_frac"] = bg
+    out.attrs["class1_limit"] = classes.class1_limit(bg)
+    return out
 
 
 def track_azimuth_rad(north_m: np.ndarray, east_m: np.ndarray) -> float:

@@ -81,7 +81,9 @@ class AnalyzeOptions:
     log's relative altitude), ``canopy_height_m`` (target plane above ground), ``gps_sigma_m``
     (None = from the fix type). ``canopy_radius_m``: dry pixels count only within this distance of
     green vegetation (the paper's thresholds also match bare soil and residue; 0 = everywhere). Grid: ``cell_m`` and ``grid_align`` (``north``, ``track`` or an
-    azimuth in degrees). Quality: ``reference`` (``circle:...`` or CSV; None = logged setpoints).
+    azimuth in degrees); ``severity_limits`` the class 1/2/3 dry fractions, ``severity_background_k``
+    raises the class-1 limit to that multiple of the survey's background dry fraction
+    (:class:`tarspot.detect.SeverityClasses`; 0 = fixed limits). Quality: ``reference`` (``circle:...`` or CSV; None = logged setpoints).
     ``time_range_s``: analyze only this span of the video clock. ``tracking_window_s``: score
     tracking and control effort only in this span of the log clock.
     """
@@ -112,6 +114,7 @@ class AnalyzeOptions:
     cell_m: float = 5.0
     grid_align: str = "north"
     severity_limits: tuple[float, float, float] = (0.001, 0.01, 0.05)
+    severity_background_k: float = 0.0
     link_max_m: float = 2.5
     min_frames_confirmed: int = 2
     reference: str | None = None
@@ -141,6 +144,7 @@ class AnalyzeOptions:
             ("thumbnails", "--thumbnails", lambda v: v >= 0),
             ("link_max_m", "--link-max", lambda v: v > 0),
             ("canopy_radius_m", "--canopy-radius", lambda v: 0 <= v <= 10),
+            ("severity_background_k", "--severity-background", lambda v: 0 <= v <= 100),
         ]
         for name, flag, ok in checks:
             v = getattr(self, name)
@@ -870,7 +874,8 @@ def _finish(
                                  gps_sigma_m=ctx.budget.gps_sigma_m),
     )
     suspects["first_seen_utc"] = _utc_strings(suspects["first_t_log_s"].to_numpy(float), flight.utc_offset_s)
-    sev = D.SeverityClasses(tuple(opts.severity_limits))  # type: ignore[arg-type]
+    sev = D.SeverityClasses(tuple(opts.severity_limits),  # type: ignore[arg-type]
+                            background_k=opts.severity_background_k)
     grid_df = D.severity_grid(cell_df, grid, origin=origin, classes=sev, suspects=suspects)
     fq = Q.assess(
         flight,
@@ -1015,6 +1020,7 @@ def _summary(**k: Any) -> dict[str, Any]:
         "suspects_confirmed": int(status_counts.get("confirmed", 0)),
         "grid_cells": int(len(grid_df)),
         "infected_cells": infected,
+        "severity_class1_limit": float(grid_df.attrs.get("class1_limit", opts.severity_limits[0])),
         "cell_m": opts.cell_m,
         "max_blur": opts.max_blur,
         "coverage_m2": round(fq.coverage_m2, 1),

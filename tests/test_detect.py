@@ -139,6 +139,40 @@ def test_severity_grid_average_over_looks_and_classes():
     assert nw.north_m == pytest.approx(2.5) and nw.east_m == pytest.approx(-2.5)
 
 
+def test_severity_grid_ignores_border_slivers_when_the_cell_had_a_full_look():
+    # A cell seen whole once (nothing dry) and in a 2.5 m² sliver at another frame's border that
+    # is half dry-coloured: the sliver must not make the cell infected (it did: 1.25/27.5 = 4.5 %).
+    g = D.GridSpec(cell_m=5.0)
+    cells = pd.DataFrame({
+        "frame_index": [1, 2, 1],
+        "cell_i": [0, 0, 1],
+        "cell_j": [0, 0, 0],
+        "observed_m2": [25.0, 2.5, 2.5],
+        "dry_m2": [0.0, 1.25, 1.25],
+    })
+    grid = D.severity_grid(cells, g, origin=ORIGIN, min_observed_frac=0.05)
+    a = grid[(grid.cell_i == 0)].iloc[0]
+    assert a.dry_frac == 0.0 and a.severity == 0 and a.n_looks == 1
+    assert a.observed_m2 == pytest.approx(25.0)
+    # a cell seen only in slivers keeps them (nothing better is known)
+    b = grid[(grid.cell_i == 1)].iloc[0]
+    assert b.n_looks == 0 and b.dry_frac == pytest.approx(0.5) and b.severity == 3
+
+
+def test_severity_background_raises_class1_limit_only_when_asked_and_capped():
+    fixed = D.SeverityClasses()
+    assert fixed.background(np.full(20, 0.004)) == 0.0
+    assert fixed.classify(np.array([0.0005, 0.002]), 0.004).tolist() == [0, 1]
+    adaptive = D.SeverityClasses(background_k=2.0, background_q=0.5)
+    frac = np.r_[np.full(15, 0.0015), np.full(5, 0.02)]  # soil background 0.15 %, 5 sick cells
+    bg = adaptive.background(frac)
+    assert bg == pytest.approx(0.0015)
+    assert adaptive.class1_limit(bg) == pytest.approx(0.003)
+    assert adaptive.classify(np.array([0.002, 0.004, 0.02]), bg).tolist() == [0, 1, 2]
+    assert adaptive.class1_limit(0.5) == pytest.approx(0.01)  # never above class 2's limit
+    assert adaptive.background(np.full(3, 0.01)) == 0.0  # too few cells to estimate
+
+
 def test_grid_rotation_and_ccw_corners():
     g = D.GridSpec(cell_m=5.0, azimuth_rad=math.radians(30))
     c = g.corners(np.array([0, 3]), np.array([0, -2]))

@@ -69,6 +69,9 @@ def _float_list(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--grid-align", default="north", show_default=True, help="Grid orientation: north, track or degrees.")
 @click.option("--severity", "severity_limits", callback=_float_list,
               help="Dry-area fractions for classes 1,2,3 [default 0.001,0.01,0.05].")
+@click.option("--severity-background", "severity_background_k", type=float, default=0.0, show_default=True,
+              help="Class 1 starts at this multiple of the survey's background dry fraction "
+                   "(colour false positives on soil); 0 = fixed limits.")
 @click.option("--link-max", "link_max_m", type=float, default=2.5, show_default=True,
               help="Never merge detections further apart than this into one suspect (m).")
 @click.option("--reference", help="Tracking reference: circle:r=5,period=360,z=2.3 or a CSV [default: setpoints].")
