@@ -179,3 +179,5 @@ def test_report_says_when_the_map_omits_suspects_and_how_many_frames_were_analyz
     assert f"200 highest-priority of {n} suspects" in html
     assert "Class 1 starts at 0.24 % dry area" in html
     assert "frames analyzed (sharpest per ground cell)" in html
+    # the blur chart also draws the body rate: its axis names both units (was "ratio" only)
+    assert "ratio · rad/s" in html

@@ -217,7 +217,7 @@ def render_report(
         if "rate_rad_s" in frames:
             ser.append(Series(t, frames["rate_rad_s"].to_numpy(float), "body rate [rad/s]", dashed=True))
         parts.append(line_chart(ser, title="Blur over time: variance of Laplacian / rolling baseline",
-                                xlabel="video time [s]", ylabel="ratio", hlines=[(float(summary.get("max_blur", 0.5)), "max-blur")]))
+                                xlabel="video time [s]", ylabel=("ratio · rad/s" if "rate_rad_s" in frames else "ratio"), hlines=[(float(summary.get("max_blur", 0.5)), "max-blur")]))
         col = f"score_{map_set}"
         if col in frames:
             n = frames["north_m"].to_numpy(float)
