@@ -181,3 +181,14 @@ def test_report_says_when_the_map_omits_suspects_and_how_many_frames_were_analyz
     assert "frames analyzed (sharpest per ground cell)" in html
     # the blur chart also draws the body rate: its axis names both units (was "ratio" only)
     assert "ratio · rad/s" in html
+
+
+def test_sync_plot_name_must_be_an_image(tmp_path, capsys) -> None:
+    # Was: --plot sync.svg (or .pdf) silently wrote PNG bytes under that name.
+    mp4 = tmp_path / "clip.mp4"
+    _tiny_mp4(mp4)
+    (tmp_path / "f.bin").write_bytes(b"not read")  # the plot name is checked before the log
+    code, _, err = run(capsys, "sync", str(mp4), str(tmp_path / "f.bin"), "--no-frames",
+                       "--plot", str(tmp_path / "sync.svg"))  # fmt: skip
+    assert code == 2 and "use a .png or .jpg" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "sync.svg").exists()

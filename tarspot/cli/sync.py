@@ -96,6 +96,8 @@ def command(
         raise InputError(f"--overlap must be in [0, 1) (got {overlap})")
     if not no_frames and not overwrite and out.exists():
         raise OutputExistsError(f"{out} exists (use --overwrite to replace it)")
+    if plot is not None and plot.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise InputError(f"--plot {plot}: use a .png or .jpg file name (the plot is an image)")
     if plot is not None and not overwrite and plot.exists():
         raise OutputExistsError(f"{plot} exists (use --overwrite to replace it)")
     show = verbosity().progress
@@ -154,7 +156,8 @@ def command(
         from tarspot.atomic import write_bytes
         from tarspot.sync import sync_plot
 
-        ok, buf = cv2.imencode(".png", cv2.cvtColor(sync_plot(al), cv2.COLOR_RGB2BGR))
+        ext = ".jpg" if plot.suffix.lower() in (".jpg", ".jpeg") else ".png"
+        ok, buf = cv2.imencode(ext, cv2.cvtColor(sync_plot(al), cv2.COLOR_RGB2BGR))
         if not ok:
             raise InputError(f"could not encode the plot for {plot}")
         write_bytes(plot, buf.tobytes(), overwrite=True)
