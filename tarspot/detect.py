@@ -599,15 +599,17 @@ def severity_grid(
     min_look_frac: float = 0.25,
     min_observed_frac: float = 0.2,
     suspects: pd.DataFrame | None = None,
+    full_looks_only: bool = False,
 ) -> pd.DataFrame:
     """Combine per-frame cell contributions (:func:`frame_cell_coverage`) into the severity grid.
 
-    ``dry_frac`` = Σ dry area / Σ observed area over the cell's looks (frames that saw at least
-    ``min_look_frac`` of it), so a cell seen five times is an average of five views, not five
-    times the disease. Slivers seen at a frame's border (less than ``min_look_frac`` of the cell)
-    are left out of the average when the cell has at least one look: a few dry-coloured pixels in
-    a sliver of a few m² gave cells at the swath edge a high dry fraction no full view confirmed.
-    Cells without a look use all their slivers. Cells whose best single look covers less than
+    ``dry_frac`` = Σ dry area / Σ observed area over all views of the cell, so a cell seen five
+    times is an average of five views, not five times the disease. With ``full_looks_only`` the
+    sums run over the cell's looks only (frames that saw at least ``min_look_frac`` of it):
+    slivers seen at a frame's border are left out when the cell has at least one look (cells
+    without a look keep their slivers). Measured on simulated surveys this removes some
+    swath-edge false positives but also loses cells whose dry tissue was seen mostly near frame
+    borders (docs/analyze.md), so it is off by default. Cells whose best single look covers less than
     ``min_observed_frac`` of the cell are left out (edges of the swath). Severity classes come
     from ``classes`` (see :class:`SeverityClasses` for the survey-adaptive class-1 limit, whose
     value is stored in ``attrs["class1_limit"]`` of the result). Returns :data:`GRID_COLUMNS`.
@@ -632,14 +634,14 @@ def severity_grid(
         n_looks=("is_look", "sum"),
     )
     g = g[g["observed_frac"] >= min_observed_frac].reset_index(drop=True)
-    has_look = g["n_looks"] > 0
+    has_look = (g["n_looks"] > 0) if full_looks_only else pd.Series(False, index=g.index)
     g["observed_m2"] = g["look_obs"].where(has_look, g["all_obs"])
     g["dry_m2"] = g["look_dry"].where(has_look, g["all_dry"])
     g["observed_frac"] = g["observed_frac"].clip(upper=1.0)
     g["dry_frac"] = g["dry_m2"] / g["observed_m2"].where(g["observed_m2"] > 0)
     frac = g["dry_frac"].fillna(0.0).to_numpy()
     # background from well-seen cells only: swath-edge cells seen in part of one look are noisy
-    bg = classes.background(frac[(has_look & (g["observed_frac"] >= 0.5)).to_numpy()])
+    bg = classes.background(frac[((g["n_looks"] > 0) & (g["observed_frac"] >= 0.5)).to_numpy()])
     g["severity"] = classes.classify(frac, bg).astype(np.int64)
     n, e = grid.centres(g["cell_i"].to_numpy(), g["cell_j"].to_numpy())
     g["north_m"], g["east_m"] = n, e

@@ -83,7 +83,8 @@ class AnalyzeOptions:
     green vegetation (the paper's thresholds also match bare soil and residue; 0 = everywhere). Grid: ``cell_m`` and ``grid_align`` (``north``, ``track`` or an
     azimuth in degrees); ``severity_limits`` the class 1/2/3 dry fractions, ``severity_background_k``
     raises the class-1 limit to that multiple of the survey's background dry fraction
-    (:class:`tarspot.detect.SeverityClasses`; 0 = fixed limits). Quality: ``reference`` (``circle:...`` or CSV; None = logged setpoints).
+    (:class:`tarspot.detect.SeverityClasses`; 0 = fixed limits); ``full_looks_only`` averages a
+    cell's dry share over frames that saw at least a quarter of it (border slivers left out). Quality: ``reference`` (``circle:...`` or CSV; None = logged setpoints).
     ``time_range_s``: analyze only this span of the video clock. ``tracking_window_s``: score
     tracking and control effort only in this span of the log clock.
     """
@@ -115,6 +116,7 @@ class AnalyzeOptions:
     grid_align: str = "north"
     severity_limits: tuple[float, float, float] = (0.001, 0.01, 0.05)
     severity_background_k: float = 0.0
+    full_looks_only: bool = False
     link_max_m: float = 2.5
     min_frames_confirmed: int = 2
     reference: str | None = None
@@ -876,7 +878,8 @@ def _finish(
     suspects["first_seen_utc"] = _utc_strings(suspects["first_t_log_s"].to_numpy(float), flight.utc_offset_s)
     sev = D.SeverityClasses(tuple(opts.severity_limits),  # type: ignore[arg-type]
                             background_k=opts.severity_background_k)
-    grid_df = D.severity_grid(cell_df, grid, origin=origin, classes=sev, suspects=suspects)
+    grid_df = D.severity_grid(cell_df, grid, origin=origin, classes=sev, suspects=suspects,
+                              full_looks_only=opts.full_looks_only)
     fq = Q.assess(
         flight,
         reference=reference,

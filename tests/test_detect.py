@@ -139,9 +139,9 @@ def test_severity_grid_average_over_looks_and_classes():
     assert nw.north_m == pytest.approx(2.5) and nw.east_m == pytest.approx(-2.5)
 
 
-def test_severity_grid_ignores_border_slivers_when_the_cell_had_a_full_look():
+def test_severity_grid_full_looks_only_ignores_border_slivers():
     # A cell seen whole once (nothing dry) and in a 2.5 m² sliver at another frame's border that
-    # is half dry-coloured: the sliver must not make the cell infected (it did: 1.25/27.5 = 4.5 %).
+    # is half dry-coloured: with full_looks_only the sliver does not make the cell infected.
     g = D.GridSpec(cell_m=5.0)
     cells = pd.DataFrame({
         "frame_index": [1, 2, 1],
@@ -150,7 +150,9 @@ def test_severity_grid_ignores_border_slivers_when_the_cell_had_a_full_look():
         "observed_m2": [25.0, 2.5, 2.5],
         "dry_m2": [0.0, 1.25, 1.25],
     })
-    grid = D.severity_grid(cells, g, origin=ORIGIN, min_observed_frac=0.05)
+    default = D.severity_grid(cells, g, origin=ORIGIN, min_observed_frac=0.05)
+    assert default[default.cell_i == 0].iloc[0].dry_frac == pytest.approx(1.25 / 27.5)
+    grid = D.severity_grid(cells, g, origin=ORIGIN, min_observed_frac=0.05, full_looks_only=True)
     a = grid[(grid.cell_i == 0)].iloc[0]
     assert a.dry_frac == 0.0 and a.severity == 0 and a.n_looks == 1
     assert a.observed_m2 == pytest.approx(25.0)

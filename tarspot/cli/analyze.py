@@ -72,6 +72,8 @@ def _float_list(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--severity-background", "severity_background_k", type=float, default=0.0, show_default=True,
               help="Class 1 starts at this multiple of the survey's background dry fraction "
                    "(colour false positives on soil); 0 = fixed limits.")
+@click.option("--full-looks-only", is_flag=True,
+              help="Grid dry share from frames that saw >= 1/4 of a cell (border slivers left out).")
 @click.option("--link-max", "link_max_m", type=float, default=2.5, show_default=True,
               help="Never merge detections further apart than this into one suspect (m).")
 @click.option("--reference", help="Tracking reference: circle:r=5,period=360,z=2.3 or a CSV [default: setpoints].")
