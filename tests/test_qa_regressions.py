@@ -24,6 +24,7 @@ def run(capsys, *args: str) -> tuple[int, str, str]:
         (("--field", "nope.toml"), "field 'nope.toml'"),
         (("--chapter-s", "-1"), "--chapter-s"),
         (("--chapter-s", "5"), "GoPro file name"),
+        (("--duration", "-5"), "--duration must be a positive"),  # was "overrides: duration_s ..."
     ],
 )
 def test_simulate_bad_video_option_fails_before_writing_the_log(tmp_path, capsys, opts, needle):
@@ -192,3 +193,11 @@ def test_sync_plot_name_must_be_an_image(tmp_path, capsys) -> None:
                        "--plot", str(tmp_path / "sync.svg"))  # fmt: skip
     assert code == 2 and "use a .png or .jpg" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "sync.svg").exists()
+
+
+def test_simulate_video_needs_an_mp4_name(tmp_path, capsys) -> None:
+    # Was: --video survey.png wrote an MP4 under a .png name.
+    code, _, err = run(capsys, "-q", "simulate", "--duration", "2", "--out",
+                       str(tmp_path / "f.bin"), "--video", str(tmp_path / "survey.png"))  # fmt: skip
+    assert code == 2 and "use an .mp4" in err
+    assert not (tmp_path / "f.bin").exists()

@@ -43,6 +43,8 @@ def _check_video_options(kw: dict[str, Any]) -> None:
     from tarspot.geo.camera import Camera
     from tarspot.sim.field import FieldConfig
 
+    if Path(kw["video"]).suffix.lower() not in (".mp4", ".mov"):
+        raise InputError(f"--video {kw['video']}: use an .mp4 (or .mov) file name")
     fps = kw["fps"]
     if not (math.isfinite(fps) and fps > 0):
         raise InputError(f"--fps must be a positive number of frames per second (got {fps})")
@@ -216,7 +218,10 @@ def _scenario(kw: dict[str, Any]) -> Any:
                 raise InputError(f"--trajectory {traj!r}: not circle, survey, nor a waypoint CSV file")
             over["trajectory"] = {"kind": "waypoints", "file": str(p)}
     if kw.get("duration") is not None:
-        over["duration_s"] = kw["duration"]
+        d = kw["duration"]
+        if not (d > 0 and d < float("inf")):
+            raise InputError(f"--duration must be a positive number of seconds (got {d})")
+        over["duration_s"] = d
     if kw.get("seed") is not None:
         over["seed"] = kw["seed"]
     if kw.get("perfect_state"):
