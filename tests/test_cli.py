@@ -69,3 +69,22 @@ def test_help_is_fast_no_heavy_imports() -> None:
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.stdout.strip().splitlines()[-1] == "[]", r.stdout
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["info", "--bogus", "x"], ["nosuch"], ["analyze"], ["info"]],
+    ids=["unknown-option", "unknown-command", "missing-argument", "no-paths"],
+)
+def test_usage_errors_are_one_line_exit_2(argv: list[str]) -> None:
+    r = run(*argv)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("tarspot: error:") and "--help" in lines[0]
+
+
+def test_quiet_and_verbose_after_the_command_name(tmp_path) -> None:
+    r = run("info", str(tmp_path / "nope.log"), "-v")
+    assert r.returncode == 2
+    assert "Traceback" in r.stderr  # -v after the command still shows the traceback

@@ -208,8 +208,14 @@ def main(argv: list[str] | None = None) -> None:
         code = rv if isinstance(rv, int) else 0
     except click.exceptions.Exit as e:
         code = e.exit_code
+    except click.UsageError as e:
+        # One line, like every other user error, with where to look for the right usage.
+        where = f"tarspot {e.ctx.command_path.split(' ', 1)[1]}" if e.ctx and " " in e.ctx.command_path else "tarspot"
+        msg = " ".join(e.format_message().split())
+        click.echo(f"tarspot: error: {msg} (see '{where} --help')", err=True)
+        code = e.exit_code
     except click.ClickException as e:
-        e.show()
+        click.echo(f"tarspot: error: {' '.join(e.format_message().split())}", err=True)
         code = e.exit_code
     except click.exceptions.Abort:
         click.echo("tarspot: aborted", err=True)
