@@ -7,6 +7,7 @@ functions here, so importing :mod:`tarspot.batch` (manifest parsing, the reduce)
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import importlib.util
 import logging
 import os
@@ -159,15 +160,21 @@ def open_client(
         threads_per_worker=1,
         processes=True,
         host="127.0.0.1",
-        # a free port: several batches (or test processes) on one machine must not collide
-        dashboard_address=":0" if dashboard else None,
+        # Always a free port: several batches (or test processes) on one machine must not
+        # collide. ``None`` does not disable the scheduler's HTTP server in current distributed
+        # (it still binds :8787 and warns when that is taken); without --dashboard we just don't
+        # advertise it.
+        dashboard_address=":0",
         memory_limit=memory_limit,
         scheduler_port=0,
     )
     try:
         client = Client(cluster, set_as_default=False)
         try:
-            yield client, _info(client, address=str(cluster.scheduler_address), local=True)
+            info = _info(client, address=str(cluster.scheduler_address), local=True)
+            if not dashboard:
+                info = dataclasses.replace(info, dashboard=None)
+            yield client, info
         finally:
             client.close()
     finally:
