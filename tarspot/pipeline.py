@@ -84,7 +84,10 @@ class AnalyzeOptions:
     azimuth in degrees); ``severity_limits`` the class 1/2/3 dry fractions, ``severity_background_k``
     raises the class-1 limit to that multiple of the survey's background dry fraction
     (:class:`tarspot.detect.SeverityClasses`; 0 = fixed limits); ``full_looks_only`` averages a
-    cell's dry share over frames that saw at least a quarter of it (border slivers left out). Quality: ``reference`` (``circle:...`` or CSV; None = logged setpoints).
+    cell's dry share over frames that saw at least a quarter of it (border slivers left out);
+    ``grid_min_area_m2``: the grid counts dry pixels only of blobs at least this large on the ground
+    (converted to pixels with the frame's nadir GSD), so lone specks of dry-coloured soil or leaf
+    highlight do not add to a cell's dry share (detections keep ``min_area_px``). Quality: ``reference`` (``circle:...`` or CSV; None = logged setpoints).
     ``time_range_s``: analyze only this span of the video clock. ``tracking_window_s``: score
     tracking and control effort only in this span of the log clock.
     """
@@ -117,6 +120,7 @@ class AnalyzeOptions:
     severity_limits: tuple[float, float, float] = (0.001, 0.01, 0.05)
     severity_background_k: float = 0.0
     full_looks_only: bool = False
+    grid_min_area_m2: float = 0.002
     link_max_m: float = 2.5
     min_frames_confirmed: int = 2
     reference: str | None = None
@@ -147,6 +151,7 @@ class AnalyzeOptions:
             ("link_max_m", "--link-max", lambda v: v > 0),
             ("canopy_radius_m", "--canopy-radius", lambda v: 0 <= v <= 10),
             ("severity_background_k", "--severity-background", lambda v: 0 <= v <= 100),
+            ("grid_min_area_m2", "--grid-min-area", lambda v: 0 <= v <= 10),
         ]
         for name, flag, ok in checks:
             v = getattr(self, name)
@@ -291,6 +296,7 @@ class FrameContext:
     canopy_radius_m: float = 0.4
     canopy_min_density: float = 0.35
     project: Callable[..., Any] | None = None
+    grid_min_area_m2: float = 0.0
 
 
 def process_frame(
@@ -352,7 +358,12 @@ def process_frame(
         sharpness=sharpness,
         project=ctx.project,
     )
-    cells = D.frame_cell_coverage(m, pose, ctx.camera, ctx.grid, project=ctx.project)
+    cm = m
+    if ctx.grid_min_area_m2 > 0 and pose.height_m > 0:
+        # the grid counts dry pixels of blobs at least this large on the ground (nadir GSD)
+        gsd = max(pose.height_m, 0.1) / float(getattr(ctx.camera, "fx", 1000.0))
+        cm = postprocess(m, open_px=0, min_area_m2=ctx.grid_min_area_m2, gsd_m=gsd)
+    cells = D.frame_cell_coverage(cm, pose, ctx.camera, ctx.grid, project=ctx.project)
     fp = D.frame_footprint(pose, ctx.camera, project=ctx.project)
     return scores, det, cells, fp
 
@@ -604,6 +615,7 @@ def analyze(
         min_area_px=opts.min_area_px,
         max_off_nadir_deg=opts.max_off_nadir_deg,
         canopy_radius_m=opts.canopy_radius_m,
+        grid_min_area_m2=opts.grid_min_area_m2,
     )
     thin = opts.thin_cell_m
     if thin is None:

@@ -62,7 +62,7 @@ def test_simulated_survey_accuracy_sync_and_quality(sim_survey):
     gps_sigma = 1.27
     assert m["median_error_m"] <= 2 * gps_sigma, m
     assert m["cells_true"] >= 3
-    assert m["cell_recall"] >= 0.8 and m["cell_precision"] >= 0.4, m
+    assert m["cell_recall"] >= 0.8 and m["cell_precision"] >= 0.5, m
     assert m["suspect_precision"] >= 0.15, m
     # one test function, so a parallel run (pytest -n) renders the survey once, not per worker
     frames = pd.read_csv(r.out_dir / "frames.csv")

@@ -259,3 +259,28 @@ def test_shared_gps_bias_links_close_looks_not_distant_passes():
 def test_aggregate_empty():
     s = D.aggregate(pd.DataFrame(columns=list(D.DETECTION_COLUMNS)), origin=ORIGIN)
     assert len(s) == 0 and list(s.columns) == list(D.SUSPECT_COLUMNS)
+
+
+def test_grid_min_area_drops_specks_from_the_grid_but_not_blobs():
+    from tarspot.pipeline import FrameContext, process_frame
+
+    cam = PinholeCam(width=320, height=320, fx=320, fy=320, cx=160, cy=160)  # GSD 3.125 cm
+    bits = np.zeros((320, 320), np.uint8)
+    bits[20:40, 20:40] = 1  # a 0.39 m² dry patch
+    bits[200:300:10, 200:300:10] = 1  # 100 one-pixel specks (0.001 m² each)
+    image = np.full((320, 320, 3), 120, np.uint8)  # grey: no vegetation
+
+    def grid_dry(min_area_m2):
+        ctx = FrameContext(camera=cam, origin=ORIGIN, budget=D.ErrorBudget(), grid=D.GridSpec(5.0),
+                           set_names=("lab",), map_set="lab", open_px=0, min_area_px=1,
+                           max_off_nadir_deg=80.0, canopy_radius_m=0.0, project=pinhole_to_ground,
+                           grid_min_area_m2=min_area_m2)
+        _, det, cells, _ = process_frame(image, bits, pose(), ctx)
+        return cells["dry_m2"].sum(), len(det)
+
+    all_dry, n_all = grid_dry(0.0)
+    big_dry, n_big = grid_dry(0.005)
+    px = (10.0 / 320) ** 2
+    assert all_dry == pytest.approx(500 * px, rel=0.02)
+    assert big_dry == pytest.approx(400 * px, rel=0.02)
+    assert n_all == n_big == 101  # detections are unaffected

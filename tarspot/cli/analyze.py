@@ -72,6 +72,8 @@ def _float_list(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--severity-background", "severity_background_k", type=float, default=0.0, show_default=True,
               help="Class 1 starts at this multiple of the survey's background dry fraction "
                    "(colour false positives on soil); 0 = fixed limits.")
+@click.option("--grid-min-area", "grid_min_area_m2", type=float, default=0.002, show_default=True,
+              help="Grid counts dry pixels only of blobs at least this large on the ground (m², nadir GSD).")
 @click.option("--full-looks-only", is_flag=True,
               help="Grid dry share from frames that saw >= 1/4 of a cell (border slivers left out).")
 @click.option("--link-max", "link_max_m", type=float, default=2.5, show_default=True,
