@@ -283,6 +283,11 @@ class FlightQuality:
     sync: dict[str, Any]
     duration_s: float
     distance_m: float
+    tracking_window_s: tuple[float, float] | None = None
+    """Log-time span the tracking error and control effort were scored over."""
+    tracking_window_source: str = ""
+    """``"given"`` (``--tracking-window``), ``"auto"`` (cruise phase found in the log),
+    ``"reference"`` or ``"all"`` (no cruise phase found: the whole log)."""
 
     def axis(self, name: str) -> AxisError | None:
         return next((a for a in self.tracking if a.axis == name), None)
@@ -474,6 +479,44 @@ def sync_summary(alignment: Any | None) -> dict[str, Any]:
     }
 
 
+def mission_window(
+    flight: Flight, *, min_height_m: float = 0.5, tol_frac: float = 0.05, tol_min_m: float = 0.3
+) -> tuple[float, float] | None:
+    """The trajectory-tracking phase of a flight: take-off and landing excluded (log clock, s).
+
+    The paper scores IAE over the "trajectory tracking phase" only; a whole-log IAE is dominated by
+    the climb and descent. The phase is where the commanded height (setpoint, else the estimate)
+    stays within ``max(tol_min_m, tol_frac x cruise)`` of the cruise height, the median height
+    while airborne; the window runs from the first to the last such sample. None when no such
+    phase covers at least a fifth of the airborne time.
+    """
+    src = flight.setpoints if len(flight.setpoints) > 1 else flight.position
+    if len(src) < 2:
+        return None
+    t = src["t_s"].to_numpy(np.float64)
+    down = src["down_m"].to_numpy(np.float64)
+    ok = np.isfinite(down)
+    if ok.sum() < 2:
+        return None
+    t, down = t[ok], down[ok]
+    pos_down = flight.position["down_m"].to_numpy(np.float64) if len(flight.position) else down
+    ground = float(np.nanpercentile(pos_down, 99))  # the lowest the vehicle got: the ground
+    h = ground - down
+    top = float(np.nanmax(h))
+    airborne = h > max(min_height_m, 0.2 * top)
+    if airborne.sum() < 2:
+        return None
+    cruise = float(np.median(h[airborne]))
+    near = airborne & (np.abs(h - cruise) <= max(tol_min_m, tol_frac * cruise))
+    if not near.any():
+        return None
+    t_air = float(t[airborne][-1] - t[airborne][0])
+    t0, t1 = float(t[near][0]), float(t[near][-1])
+    if t_air <= 0 or (t1 - t0) < 0.2 * t_air:
+        return None
+    return t0, t1
+
+
 def assess(
     flight: Flight,
     *,
@@ -494,6 +537,12 @@ def assess(
     control effort over the same span.
     """
     err = tracking_error(flight, reference=reference)
+    window_source = "given" if t_range_s is not None else ""
+    if t_range_s is None and reference is None and err is not None:
+        t_range_s = mission_window(flight)
+        window_source = "auto" if t_range_s is not None else "all"
+    elif t_range_s is None and reference is not None:
+        window_source = "reference"
     if err is not None and t_range_s is not None:
         err = err[(err["t_s"] >= t_range_s[0]) & (err["t_s"] <= t_range_s[1])].reset_index(drop=True)
         if len(err) < 2:
@@ -503,6 +552,13 @@ def assess(
         source = f"reference {reference.source}" if reference is not None else "logged setpoints"
         note = ""
         span = (float(err["t_s"].iloc[0]), float(err["t_s"].iloc[-1]))
+        what = {
+            "auto": "tracking phase found in the log (take-off/landing excluded)",
+            "given": "--tracking-window",
+            "all": "whole log: no steady tracking phase found",
+            "reference": "span of the reference",
+        }.get(window_source, "")
+        source += f", log time {span[0]:.1f}-{span[1]:.1f} s" + (f" ({what})" if what else "")
     else:
         tracking, source, span = (), "", None
         note = (
@@ -538,6 +594,8 @@ def assess(
         sync=sync_summary(alignment),
         duration_s=flight.duration_s,
         distance_m=dist,
+        tracking_window_s=span,
+        tracking_window_source=window_source if span is not None else "",
     )
 
 

@@ -101,7 +101,7 @@ def test_every_output_valid(result):
     assert kept.score_lab.notna().all()
     q = json.loads((out / "quality.json").read_text())
     assert q["tables"]["table2"][0][0] == "Performance Index"
-    assert q["quality"]["tracking_source"] == "logged setpoints"
+    assert q["quality"]["tracking_source"].startswith("logged setpoints")
     root = ET.parse(out / "suspects.kml").getroot()
     assert len(root.findall(".//{http://www.opengis.net/kml/2.2}Placemark")) == len(result.suspects)
     assert not (out / CHECKPOINT_DIR).exists()

@@ -55,7 +55,28 @@ def test_iae_sigma_from_setpoints_match_closed_form():
     assert e.iae_m_s == pytest.approx(0.0, abs=1e-9)
     assert d.iae_m_s == pytest.approx(20.0, rel=1e-6) and d.sigma_m == pytest.approx(0, abs=1e-9)
     assert d.ise_m2_s == pytest.approx(0.04 * 100, rel=1e-6)
-    assert q.tracking_source == "logged setpoints"
+    assert q.tracking_source.startswith("logged setpoints")
+    assert q.tracking_window_source == "all"  # level flight only: no take-off/landing to cut
+
+
+def test_tracking_phase_excludes_take_off_and_landing():
+    """Table 2 is for the tracking phase: a whole-log IAE would be dominated by climb/descent."""
+    t = np.arange(0.0, 100.0, 0.1)
+    h = np.interp(t, [0, 10, 20, 80, 90, 100], [0, 0, 5, 5, 0, 0])  # climb, cruise, descend
+    pos = pd.DataFrame({"t_s": t, "north_m": 0.0, "east_m": 0.0, "down_m": -h})
+    # the vehicle lags its climb/descent setpoint by 1 m, and tracks cruise to 1 cm
+    lag = np.where((t > 10) & (t < 20) | (t > 80) & (t < 90), 1.0, 0.01)
+    sp = pd.DataFrame({"t_s": t, "north_m": 0.0, "east_m": 0.0, "down_m": -h - lag, "yaw_rad": 0.0})
+    f = Flight.build(position=pos, setpoints=sp)
+    w = Q.mission_window(f)
+    # the window starts near the top of the climb (within the cruise tolerance) and ends early
+    # in the descent
+    assert w is not None and 15.0 <= w[0] <= 20.0 and 80.0 <= w[1] <= 85.0
+    q = Q.assess(f)
+    assert q.tracking_window_source == "auto"
+    whole = Q.assess(f, t_range_s=(0.0, 100.0))
+    assert whole.tracking_window_source == "given"
+    assert whole.axis("down").iae_m_s > 3 * q.axis("down").iae_m_s
 
 
 def test_gaps_not_integrated():
