@@ -60,7 +60,7 @@ CHECKPOINT_DIR = ".tarspot-checkpoint"
 CHECKPOINT_VERSION = 1
 
 #: Options that do not change results (excluded from the checkpoint fingerprint).
-_NON_RESULT_FIELDS = frozenset({"out_dir", "overwrite", "resume", "workers", "report"})
+_NON_RESULT_FIELDS = frozenset({"out_dir", "overwrite", "resume", "workers", "report", "keep_checkpoint"})
 
 
 @dataclass(frozen=True)
@@ -128,6 +128,7 @@ class AnalyzeOptions:
     thumbnails: int = 12
     workers: int = 2
     report: bool = True
+    keep_checkpoint: bool = False
 
     def validated(self) -> AnalyzeOptions:
         """Check ranges; raise :class:`InputError` with the option's CLI name."""
@@ -425,6 +426,13 @@ def _map_set_name(sets: Sequence[Any], space: str) -> str:
 
 
 def _check_outputs(out_dir: Path, overwrite: bool) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"--out {out_dir} is a file, not a folder")
+    for parent in out_dir.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"--out {out_dir}: {parent} is a file, not a folder")
+            break
     if overwrite:
         return
     existing = [f for f in OUTPUT_FILES if (out_dir / f).exists()]
@@ -773,7 +781,10 @@ def analyze(
         attitude_known=attitude_known,
         elapsed_s=time.monotonic() - t_start,
     )
-    ckpt.remove()
+    if opts.keep_checkpoint:  # e.g. a batch segment whose per-frame records a merge reads
+        ckpt.close()
+    else:
+        ckpt.remove()
     return result
 
 
@@ -859,6 +870,13 @@ def _finish(
     frames = pd.DataFrame([row for r in records for row in r["frames"]])
     if len(frames):
         frames = frames.sort_values("t_video_s", kind="stable").reset_index(drop=True)
+        if "usable" in frames and not frames["usable"].any():
+            msg = (
+                f"no usable frame: all {len(frames)} sampled frames are below --max-blur "
+                f"{opts.max_blur:g} x the rolling sharpness baseline or have no pose; the map is empty"
+            )
+            log.warning(msg)
+            warnings.append(msg)
     dets = [r["det"] for r in records if r["det"] is not None and len(r["det"])]
     detections = (
         pd.concat(dets, ignore_index=True)

@@ -102,3 +102,19 @@ def test_heading_from_track_and_set_choice():
 
 def test_default_out_dir():
     assert str(P.default_out_dir("/data/GH010042.MP4")) == "tarspot-out/GH010042"
+
+
+def test_out_pointing_at_a_file_is_a_user_error(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    target = tmp_path / "not_a_dir.txt"
+    target.write_text("x")
+    r = subprocess.run(
+        [sys.executable, "-m", "tarspot", "analyze", "sample_data/flight.mp4", "sample_data/flight.log",
+         "--out", str(target)],
+        capture_output=True, text=True, timeout=120,
+        cwd=__import__("pathlib").Path(__file__).resolve().parents[1],
+    )
+    assert r.returncode == 2, r.stderr
+    assert "is a file" in r.stderr and r.stderr.count("\n") == 1

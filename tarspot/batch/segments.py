@@ -12,13 +12,12 @@ an unsplit run.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import math
 import shutil
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -171,31 +170,6 @@ def _segment_extra() -> dict[str, Any]:
     return {"report": False, "keep_checkpoint": True}
 
 
-@contextlib.contextmanager
-def _keeping_checkpoint() -> Iterator[None]:
-    """Keep the per-frame checkpoint a segment's analyze would delete when it finishes.
-
-    Uses ``AnalyzeOptions.keep_checkpoint`` when the pipeline has it. Otherwise (stop-gap) the
-    pipeline's ``Checkpoint.remove`` only closes the file for the duration of this call; a Dask
-    worker with one thread runs one task at a time, so nothing else in the process is affected.
-    """
-    from tarspot import pipeline
-
-    if "keep_checkpoint" in {f.name for f in dataclasses.fields(pipeline.AnalyzeOptions)}:
-        yield
-        return
-    original = pipeline.Checkpoint.remove
-
-    def keep(self: Any) -> None:
-        self.close()
-
-    pipeline.Checkpoint.remove = keep  # type: ignore[method-assign]
-    try:
-        yield
-    finally:
-        pipeline.Checkpoint.remove = original  # type: ignore[method-assign]
-
-
 def _checkpoint_of(spec: FlightSpec, out_dir: Path, options: Any) -> Any:
     from tarspot import pipeline
 
@@ -220,9 +194,8 @@ def run_segment(spec: FlightSpec, seg_dir: str, time_range_s: tuple[float, float
         outputs: tuple[str, ...] = (str(ck.path.relative_to(Path(seg_dir))),)
     except Exception:  # bad options or inputs: run_flight reports them as the failure
         outputs = ()
-    with _keeping_checkpoint():
-        o = run_flight(spec, seg_dir, token=token, task_key=task_key, force=force,
-                       time_range_s=rng, outputs=outputs, extra_options=_segment_extra())
+    o = run_flight(spec, seg_dir, token=token, task_key=task_key, force=force,
+                   time_range_s=rng, outputs=outputs, extra_options=_segment_extra())
     return dataclasses.replace(o, segment=k)
 
 

@@ -46,7 +46,7 @@ def _float_list(ctx: click.Context, param: click.Parameter, value: str | None) -
               help="Decode only keyframes (fast) [default: automatic].")
 @click.option("--time-range", nargs=2, type=float, help="Analyze only video times A..B (s).")
 @click.option("--max-blur", type=float, default=0.5, show_default=True,
-              help="Drop frames sharper than this fraction of the rolling per-scene baseline.")
+              help="Drop frames whose sharpness is below this fraction of the rolling per-scene baseline (0..1 typical).")
 @click.option("--blur-window", "blur_window_s", type=float, default=5.0, show_default=True,
               help="Rolling sharpness baseline window (s).")
 @click.option("--thin-cell", "thin_cell_m", type=float,
