@@ -29,24 +29,14 @@ from typing import Any, Literal
 
 from tarspot import atomic
 from tarspot.batch.manifest import FlightSpec
+from tarspot.pipeline import OUTPUT_FILES
 
 log = logging.getLogger(__name__)
 
 PROGRESS_TOPIC = "tarspot-batch-progress"
 FLIGHT_RECORD = "flight.json"
 #: Files ``pipeline.analyze`` writes into a flight folder; all must exist for "complete".
-FLIGHT_OUTPUTS = (
-    "suspects.geojson",
-    "grid.geojson",
-    "track.geojson",
-    "footprints.geojson",
-    "suspects.csv",
-    "detections.csv",
-    "frames.csv",
-    "quality.json",
-    "suspects.kml",
-    "report.html",
-)
+FLIGHT_OUTPUTS = OUTPUT_FILES
 
 Status = Literal["done", "skipped", "failed"]
 
