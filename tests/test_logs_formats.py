@@ -557,3 +557,17 @@ def test_ulog_corruption_falls_back_to_pyulog_resync(truth: Flight, tmp_path: Pa
     full = read_flight(p)
     assert 0.8 * len(full.position) <= len(got.position) < len(full.position)
     assert got.position["t_s"].is_monotonic_increasing
+
+
+@pytest.mark.parametrize("ext", [".bin", ".log", ".mcap", ".ulg"])
+def test_flight_without_attitude_reads_back_without_attitude(tmp_path, ext) -> None:
+    """Formats that must carry an orientation field (XKF1 Roll/Pitch/Yaw, a foxglove pose) get a
+    filler when the flight has none; the reader must not mistake it for a level vehicle."""
+    from tarspot.logs import read_flight, write_flight
+    from tarspot.logs.synth import demo_flight
+
+    f = demo_flight()
+    g = f.replace(attitude=f.attitude.iloc[0:0])
+    back = read_flight(write_flight(g, tmp_path / f"noatt{ext}"))
+    assert not back.has("attitude")
+    assert back.has("position")

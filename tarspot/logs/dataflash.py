@@ -444,6 +444,12 @@ def _instance(tab: dict[str, np.ndarray], key: str) -> dict[str, np.ndarray]:
     return {k: v[m] for k, v in tab.items()}
 
 
+def _has_attitude(tab: Any) -> bool:
+    rpy = np.stack([np.asarray(_g(tab, k), dtype=float) for k in ("Roll", "Pitch", "Yaw")])
+    ok = np.isfinite(rpy)
+    return bool(ok.any() and np.any(rpy[ok] != 0.0))
+
+
 def _g(tab: dict[str, np.ndarray], *names: str, scale: float = 1.0) -> np.ndarray:
     for n in names:
         if n in tab:
@@ -571,7 +577,10 @@ def _flight_from_tables(tabs: _Tables, path: Path) -> Flight:
     else:
         for name in ("XKF1", "NKF1", "EKF1"):
             got = timed(name, "C")
-            if got:
+            # An EKF message whose attitude is missing (NaN in text, packed as 0 in the binary
+            # int16 fields, e.g. written from a flight without attitude) is not an attitude
+            # source: a real estimator never reports exactly zero roll, pitch and yaw throughout.
+            if got and _has_attitude(got[1]):
                 t, tab = got
                 streams["attitude"] = frame(
                     t,

@@ -720,7 +720,12 @@ def _assemble(
                 roll, pitch, yaw = enu_flu_to_ned_frd(qw, qx, qy, qz)
             if want("position") and "position" not in streams:
                 streams["position"] = frame(ts, north_m=n, east_m=e, down_m=d)
-            if want("attitude") and "attitude" not in streams:
+            # A pose whose orientation is the identity throughout carries no attitude (writers,
+            # tarspot's included, fill it in when the vehicle's attitude is unknown).
+            identity = bool(
+                np.all(qw == 1.0) and np.all(qx == 0.0) and np.all(qy == 0.0) and np.all(qz == 0.0)
+            )
+            if want("attitude") and "attitude" not in streams and not identity:
                 streams["attitude"] = frame(ts, roll_rad=roll, pitch_rad=pitch, yaw_rad=yaw)
         elif sname == "px4_msgs/VehicleOdometry":
             autopilot = "px4"
