@@ -24,6 +24,7 @@ import math
 import os
 import pickle
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -60,7 +61,9 @@ CHECKPOINT_DIR = ".tarspot-checkpoint"
 CHECKPOINT_VERSION = 1
 
 #: Options that do not change results (excluded from the checkpoint fingerprint).
-_NON_RESULT_FIELDS = frozenset({"out_dir", "overwrite", "resume", "workers", "report", "keep_checkpoint"})
+_NON_RESULT_FIELDS = frozenset(
+    {"out_dir", "overwrite", "resume", "workers", "threads", "report", "keep_checkpoint"}
+)
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,13 @@ class AnalyzeOptions:
     highlight do not add to a cell's dry share (detections keep ``min_area_px``). Quality: ``reference`` (``circle:...`` or CSV; None = logged setpoints).
     ``time_range_s``: analyze only this span of the video clock. ``tracking_window_s``: score
     tracking and control effort only in this span of the log clock.
+
+    Execution (results do not depend on these): ``workers`` 2 decodes ahead in a worker thread,
+    1 decodes inline. ``threads`` is the CPU thread budget of the run: None = all cores (FFmpeg's,
+    OpenCV's and numba's own defaults); N caps the decoder's threads, OpenCV's pool, numba's
+    parallel LUT gather and the LUT build at N (the decode-ahead thread of ``workers=2`` is extra:
+    it mostly waits on the decoder). ``tarspot batch`` runs one analysis per single-threaded Dask
+    worker with ``threads=1``.
     """
 
     out_dir: str | None = None
@@ -127,6 +137,7 @@ class AnalyzeOptions:
     tracking_window_s: tuple[float, float] | None = None
     thumbnails: int = 12
     workers: int = 2
+    threads: int | None = None
     report: bool = True
     keep_checkpoint: bool = False
 
@@ -153,6 +164,7 @@ class AnalyzeOptions:
             ("canopy_radius_m", "--canopy-radius", lambda v: 0 <= v <= 10),
             ("severity_background_k", "--severity-background", lambda v: 0 <= v <= 100),
             ("grid_min_area_m2", "--grid-min-area", lambda v: 0 <= v <= 10),
+            ("threads", "--threads", lambda v: v is None or (isinstance(v, int) and v >= 1)),
         ]
         for name, flag, ok in checks:
             v = getattr(self, name)
@@ -507,6 +519,75 @@ def _decode_worker(
         out.put(e)
 
 
+# ---------------------------------------------------------------------------------- threads
+_budget_lock = threading.Lock()
+_active_budgets: list[int] = []  # thread budgets of the analyze runs active in this process
+_cv2_threads_before: int | None = None
+
+
+class _ThreadBudget:
+    """Cap OpenCV's pool and numba's parallel kernels at ``n`` threads for one analyze run.
+
+    OpenCV's thread count is process-wide: while runs with budgets are active the smallest budget
+    applies, and the value found before the first of them is restored after the last. numba's
+    count is per calling thread: :meth:`cap_numba` sets it in the thread that runs the kernels
+    (after numba was imported there, so nothing is imported early) and ``__exit__`` restores it.
+    ``n=None`` changes nothing.
+    """
+
+    def __init__(self, n: int | None) -> None:
+        self.n = n
+        self._numba_before: int | None = None
+
+    def __enter__(self) -> _ThreadBudget:
+        global _cv2_threads_before
+        if self.n is None:
+            return self
+        import cv2
+
+        with _budget_lock:
+            if not _active_budgets:
+                _cv2_threads_before = int(cv2.getNumThreads())
+            _active_budgets.append(self.n)
+            cv2.setNumThreads(min(_active_budgets))
+        return self
+
+    def cap_numba(self, *, restore_on_exit: bool = True) -> None:
+        """Limit numba's parallel kernels called from this thread (numba already imported).
+
+        ``restore_on_exit``: this is the thread that leaves the ``with`` block (a helper thread
+        that ends before passes False).
+        """
+        nb = sys.modules.get("numba")
+        if self.n is None or nb is None:
+            return
+        try:
+            before = int(nb.get_num_threads())
+            nb.set_num_threads(max(1, min(self.n, int(nb.config.NUMBA_NUM_THREADS))))
+        except Exception as e:  # a threading layer that refuses: run with its default
+            log.debug("numba.set_num_threads(%s) failed: %s", self.n, e)
+            return
+        if restore_on_exit and self._numba_before is None:
+            self._numba_before = before
+
+    def __exit__(self, *exc: object) -> None:
+        if self.n is None:
+            return
+        nb = sys.modules.get("numba")
+        if nb is not None and self._numba_before is not None:
+            with contextlib.suppress(Exception):
+                nb.set_num_threads(self._numba_before)
+        import cv2
+
+        with _budget_lock:
+            with contextlib.suppress(ValueError):
+                _active_budgets.remove(self.n)
+            if _active_budgets:
+                cv2.setNumThreads(min(_active_budgets))
+            elif _cv2_threads_before is not None:
+                cv2.setNumThreads(_cv2_threads_before)
+
+
 # ---------------------------------------------------------------------------------- analyze
 def analyze(
     video_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
@@ -528,6 +609,19 @@ def analyze(
     """
     t_start = time.monotonic()
     opts = (options or AnalyzeOptions()).validated()
+    with _ThreadBudget(opts.threads) as tb:
+        return _analyze(video_path, log_path, opts, progress=progress, thread_budget=tb, t_start=t_start)
+
+
+def _analyze(
+    video_path: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+    log_path: str | os.PathLike[str],
+    opts: AnalyzeOptions,
+    *,
+    progress: ProgressFn | None,
+    thread_budget: _ThreadBudget,
+    t_start: float,
+) -> AnalyzeResult:
     vids = [Path(video_path)] if isinstance(video_path, (str, os.PathLike)) else [Path(p) for p in video_path]
     vpath = vids[0]
     lpath = Path(log_path)
@@ -551,7 +645,11 @@ def analyze(
 
     def _warm() -> None:
         try:
-            sg = LutSegmenter(sets)
+            sg = LutSegmenter(sets, workers=opts.threads)
+            if opts.threads is not None:
+                with contextlib.suppress(ImportError):  # the LUT kernel imports it anyway
+                    import numba  # noqa: F401
+                thread_budget.cap_numba(restore_on_exit=False)
             sg.bits(np.zeros((2, 2, 3), np.uint8))
             seg_box["seg"] = sg
         except BaseException as e:  # re-raised in the main thread
@@ -560,7 +658,7 @@ def analyze(
     warm = threading.Thread(target=_warm, daemon=True)
     warm.start()
     flight = read_flight(lpath)
-    video = open_video(vids[0] if len(vids) == 1 else vids)
+    video = open_video(vids[0] if len(vids) == 1 else vids, threads=opts.threads)
     reference = Q.parse_reference(opts.reference) if opts.reference else None
     alignment = align(video, flight, method=opts.sync, time_offset_s=opts.time_offset_s)
     camera = Camera.load(opts.camera, width=video.width, height=video.height)
@@ -637,6 +735,7 @@ def analyze(
     if "error" in seg_box:
         raise seg_box["error"]
     seg = seg_box["seg"]
+    thread_budget.cap_numba()  # the frames' LUT gathers run in this thread
 
     key = fingerprint(vpath, lpath, opts)
     ckpt = Checkpoint(out_dir, key)

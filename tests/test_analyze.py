@@ -139,7 +139,7 @@ def test_cli_json_summary(survey, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["-q", "analyze", str(survey.video), str(survey.log), "--out", str(tmp_path / "o"),
               "--sync", "manual", "--time-offset", "5", "--json", "--every", "0.5", "--no-report",
-              "--workers", "1"])
+              "--workers", "1", "--threads", "1"])
     assert e.value.code == 0
     s = json.loads(capsys.readouterr().out)
     assert s["suspects"] >= 8 and s["out_dir"] == str(tmp_path / "o")
@@ -234,3 +234,26 @@ def test_corrupt_frames_are_skipped_and_counted(survey, tmp_path):
     assert r.summary["frames_failed"] > 0 and r.quality.frames_failed == r.summary["frames_failed"]
     assert "failed to decode" in (tmp_path / "o" / "report.html").read_text()
     assert r.summary["suspects"] >= 5
+
+
+def test_thread_budget_one_gives_the_same_results(survey, result, tmp_path):
+    """threads=1 (what tarspot batch runs per Dask worker): OpenCV and numba capped while it
+    runs, restored after, and the outputs equal the all-cores run's."""
+    import cv2
+    import numba
+
+    before = (cv2.getNumThreads(), numba.get_num_threads())
+    seen = []
+
+    def progress(done, total, unit):
+        seen.append((cv2.getNumThreads(), numba.get_num_threads()))
+
+    r = analyze(survey.video, survey.log, opts(tmp_path / "o", threads=1), progress=progress)
+    assert len(seen) > 3 and set(seen) == {(1, 1)}
+    assert (cv2.getNumThreads(), numba.get_num_threads()) == before
+    pd.testing.assert_frame_equal(r.suspects, result.suspects)
+    pd.testing.assert_frame_equal(r.grid, result.grid)
+    for name in ("frames.csv", "detections.csv", "suspects.geojson", "grid.geojson"):
+        assert (r.out_dir / name).read_bytes() == (result.out_dir / name).read_bytes(), name
+    with pytest.raises(InputError):
+        AnalyzeOptions(threads=0).validated()

@@ -3,6 +3,7 @@ HEVC, damaged files. Frame content encodes the frame number so we can check *whi
 
 from __future__ import annotations
 
+import os
 import struct
 from fractions import Fraction
 from pathlib import Path
@@ -290,3 +291,29 @@ def test_times_always_give_the_nearest_frame(cfr: Path, targets: list[float]) ->
             continue
         best = np.min(np.abs(ft - t))
         assert min(abs(x - t) for x in times) == pytest.approx(best, abs=1e-9)
+
+
+def _n_threads() -> int:
+    return len(list(Path("/proc/self/task").iterdir()))
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads via Linux /proc")
+def test_decode_threads_budget(cfr: Path) -> None:
+    """threads=1 decodes in the calling thread (no FFmpeg worker threads), with the same frames."""
+    def decode(threads: int | None) -> tuple[int, list[tuple[int, float, int]]]:
+        v = open_video(cfr, threads=threads)
+        assert v.decode_threads == threads
+        base, peak, got = _n_threads(), 0, []
+        for fr in v.frames():
+            peak = max(peak, _n_threads() - base)
+            got.append((fr.index, fr.t_s, _level(fr)))
+        return peak, got
+
+    extra_1, frames_1 = decode(1)
+    extra_auto, frames_auto = decode(None)
+    assert extra_1 == 0
+    assert frames_1 == frames_auto and len(frames_1) == 90
+    if len(os.sched_getaffinity(0)) > 1:
+        assert extra_auto > 0  # FFmpeg's default: a thread pool per decoder
+    with pytest.raises(InputError):
+        open_video(cfr, threads=0)

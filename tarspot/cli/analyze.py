@@ -84,6 +84,8 @@ def _float_list(ctx: click.Context, param: click.Parameter, value: str | None) -
 @click.option("--thumbnails", type=int, default=12, show_default=True, help="Top suspects shown with a picture.")
 @click.option("--workers", type=click.IntRange(1, 64), default=2, show_default=True,
               help="Threads: 2 decodes in one while the other segments; 1 runs everything inline.")
+@click.option("--threads", type=click.IntRange(1, 1024), default=None,
+              help="CPU thread budget of the decoder, OpenCV and numba [default: all cores].")
 @click.option("--no-report", is_flag=True, help="Skip report.html.")
 @json_option
 def command(video: Path, log: Path, out_dir: Path | None, overwrite: bool, no_resume: bool,

@@ -181,8 +181,12 @@ def get_lut(
     cache_dir: str | os.PathLike[str] | None = None,
     use_cache: bool = True,
     progress: ProgressFn | None = None,
+    workers: int | None = None,
 ) -> NDArray[np.uint8]:
-    """The table for ``sets``: from memory, else the disk cache, else built (and cached)."""
+    """The table for ``sets``: from memory, else the disk cache, else built (and cached).
+
+    ``workers`` bounds the threads of a build (:func:`build_lut`); loading uses one thread.
+    """
     key = lut_key(sets)
     set_keys = tuple(s.key() for s in sets)
     with _memo_lock:
@@ -205,7 +209,7 @@ def get_lut(
         path = _cache_file(Path(cache_dir) if cache_dir is not None else default_cache_dir(), key)
         lut = _load_cached(path, key) if use_cache else None
         if lut is None:
-            lut = build_lut(sets, progress=progress)
+            lut = build_lut(sets, progress=progress, workers=workers)
             if use_cache:
                 _store_cached(path, key, lut)
     lut.setflags(write=False)
@@ -331,6 +335,8 @@ class LutSegmenter:
         ``False`` builds in memory without reading or writing the disk cache.
     progress
         Reports the table build (only when it is not cached).
+    workers
+        Threads for building the table when it is not cached (default: up to 2).
     """
 
     def __init__(
@@ -340,6 +346,7 @@ class LutSegmenter:
         cache_dir: str | os.PathLike[str] | None = None,
         use_cache: bool = True,
         progress: ProgressFn | None = None,
+        workers: int | None = None,
     ) -> None:
         if isinstance(sets, ThresholdSet):
             resolved: tuple[ThresholdSet, ...] = (sets,)
@@ -352,7 +359,9 @@ class LutSegmenter:
         self.key = lut_key(resolved)
         self._cache_dir = None if cache_dir is None else os.fspath(cache_dir)
         self._use_cache = use_cache
-        self.lut = get_lut(resolved, cache_dir=cache_dir, use_cache=use_cache, progress=progress)
+        self.lut = get_lut(
+            resolved, cache_dir=cache_dir, use_cache=use_cache, progress=progress, workers=workers
+        )
 
     def __getstate__(self) -> dict[str, object]:
         # Ship the sets, not the 16 MiB table: a worker process loads it from its memory or disk

@@ -174,6 +174,9 @@ class Video:
         Frames the container index lists beyond the end of a truncated file.
     warnings : list of str
         What was noticed while opening (truncation ...).
+    decode_threads : int or None
+        Threads FFmpeg's decoder may use (``None`` = FFmpeg's choice, one per core; 1 = decode in
+        the calling thread only). Settable; applies to decoding started afterwards.
     """
 
     def __init__(self, paths: Sequence[Path]) -> None:
@@ -260,6 +263,7 @@ class Video:
         self._telemetry: Telemetry | None = None
         self._telemetry_read = False
         self._header: dict[str, Any] | None = None
+        self.decode_threads: int | None = None
 
     # ------------------------------------------------------------------ metadata
     def __repr__(self) -> str:
@@ -439,6 +443,8 @@ class Video:
             ) from exc
         with container:
             s = container.streams.video[0]
+            if self.decode_threads is not None:
+                s.codec_context.thread_count = max(1, int(self.decode_threads))
             s.thread_type = "AUTO"
             if keyframes_only:
                 s.codec_context.skip_frame = "NONKEY"
@@ -467,10 +473,12 @@ class Video:
                     yield float(f.pts * tb), bool(f.key_frame), f
 
     def _to_image(self, f: Any, width: int | None) -> np.ndarray:
+        # swscale starts its own thread pool unless told otherwise: the budget covers it too
+        kw: dict[str, Any] = {} if self.decode_threads is None else {"threads": max(1, int(self.decode_threads))}
         if width and width != f.width:
             h = max(2, int(round(f.height * width / f.width / 2)) * 2)
-            f = f.reformat(width=width, height=h)
-        img: np.ndarray = f.to_ndarray(format="rgb24")
+            f = f.reformat(width=width, height=h, **kw)
+        img: np.ndarray = f.to_ndarray(format="rgb24", **kw)
         return img
 
     def frames(
@@ -669,7 +677,9 @@ class Video:
                     k += 1  # nothing decodable there
 
 
-def open_video(path: str | Path | Sequence[str | Path], *, chapters: bool = True) -> Video:
+def open_video(
+    path: str | Path | Sequence[str | Path], *, chapters: bool = True, threads: int | None = None
+) -> Video:
     """Open a video file; a GoPro first chapter pulls in the following chapters.
 
     Parameters
@@ -679,6 +689,8 @@ def open_video(path: str | Path | Sequence[str | Path], *, chapters: bool = True
         chapter files in order.
     chapters : bool
         Join GoPro chapters found beside ``path`` (default True).
+    threads : int, optional
+        Decoder threads (:attr:`Video.decode_threads`; None = FFmpeg's default, one per core).
     """
     if isinstance(path, (str, Path)):
         p = Path(path)
@@ -696,7 +708,11 @@ def open_video(path: str | Path | Sequence[str | Path], *, chapters: bool = True
         for q in paths:
             if not q.exists():
                 raise InputError(f"{q}: no such file")
-    return Video(paths)
+    if threads is not None and threads < 1:
+        raise InputError(f"decoder threads must be >= 1 (got {threads})")
+    video = Video(paths)
+    video.decode_threads = threads
+    return video
 
 
 # ---------------------------------------------------------------------- MP4 header (udta)
