@@ -176,6 +176,28 @@ def test_batch_of_one_flight_equals_analyze(flights: dict[str, Any], batch: dict
     assert qa["quality"] == qb["quality"] and qa["tables"] == qb["tables"]
     rec = json.loads((bdir / "flight.json").read_text())
     assert rec["summary"]["suspects"] == direct.summary["suspects"]
+    # same results, but the task ran single-threaded (one worker thread = one core), inline
+    # decoding; analyze alone used its defaults
+    assert (qb["options"]["threads"], qb["options"]["workers"]) == (1, 1)
+    assert (qa["options"]["threads"], qa["options"]["workers"]) == (None, 2)
+
+
+def _warm_state(dask_worker: Any) -> dict[str, Any]:
+    import sys
+
+    from tarspot.color import lut
+
+    return {"plugins": [n for n in dask_worker.plugins if n.startswith("tarspot-warm-up")],
+            "pipeline": "tarspot.pipeline" in sys.modules, "luts": len(lut._memo)}
+
+
+def test_workers_are_warmed_once_by_the_batch_plugin(batch: dict[str, Any], client: Any) -> None:
+    # run_batch registered the warm-up plugin: every worker imported the analysis stack and holds
+    # the default colour table, and a later batch does not register a second copy
+    states = client.run(_warm_state)
+    assert len(states) == 2
+    for st in states.values():
+        assert len(st["plugins"]) == 1 and st["pipeline"] and st["luts"] >= 1
 
 
 def test_split_video_matches_unsplit(flights: dict[str, Any], batch: dict[str, Any], client: Any,

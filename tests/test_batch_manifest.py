@@ -152,14 +152,25 @@ def test_segment_plan_covers_the_video_in_order() -> None:
 
 
 def test_auto_split_balances_flights_over_workers() -> None:
-    from tarspot.batch.segments import _lpt_makespan, auto_split_s
+    from tarspot.batch.segments import _lpt_makespan, auto_pieces, plan_pieces
 
-    assert auto_split_s([60, 60, 60], 2) == 30.0  # 6 halves: 3 per worker instead of 2 + 1
-    assert auto_split_s([600], 2) == 300.0  # one long video: one half per worker
-    assert auto_split_s([60, 60], 2) is None  # already balanced: a split only adds overhead
-    assert auto_split_s([60, 60, 60], 1) is None
-    assert auto_split_s([], 4) is None
+    # three equal flights on two workers: one of them in halves (tasks 1, 1, 1/2, 1/2 = 1.5
+    # flights per worker), not all three (the same balance with three extra setups)
+    assert auto_pieces([60, 60, 60], 2) == [2, 1, 1]
+    assert auto_pieces([600], 2) == [2]  # one long video: one half per worker
+    assert auto_pieces([600], 4) == [4]
+    assert auto_pieces([60, 60], 2) == [1, 1]  # already balanced: a split only adds overhead
+    assert auto_pieces([60] * 4, 2) == [1] * 4
+    assert auto_pieces([100, 20], 2) == [2, 2]  # 55 + 15 on each worker instead of 100 | 20
+    assert auto_pieces([20, 100], 2) == [2, 2]
+    assert auto_pieces([60, 60, 60], 1) == [1, 1, 1]
+    assert auto_pieces([float("nan"), 0.0], 4) == [1, 1]  # unknown lengths are never split
+    assert auto_pieces([], 4) == []
+    # splitting stops where the per-segment overhead outweighs the balance
+    assert auto_pieces([10, 10, 10], 2, overhead_s=20.0) == [1, 1, 1]
     assert _lpt_makespan([5, 4, 3, 3, 3], 2) == 10.0  # LPT: 5+3+... (optimum 9, LPT is greedy)
+    assert plan_pieces(90.0, 3, start_s=1.0) == [(1.0, 31.0), (31.0, 61.0), (61.0, float("inf"))]
+    assert plan_pieces(90.0, 1) == [(0.0, float("inf"))]
 
 
 def test_segment_boundaries_snap_to_keyframes() -> None:
@@ -172,3 +183,26 @@ def test_segment_boundaries_snap_to_keyframes() -> None:
     # far from any keyframe (> a quarter segment): the boundary stays
     assert snap_to_keyframes(plan, [0.0, 50.0]) == plan
     assert snap_to_keyframes(plan, []) == plan
+
+
+def test_task_thread_budget(monkeypatch: pytest.MonkeyPatch) -> None:
+    from tarspot.batch.tasks import THREADS_ENV, build_options, task_threads
+
+    monkeypatch.delenv(THREADS_ENV, raising=False)
+    assert task_threads() is None  # not in a Dask worker: analyze's own defaults
+    assert task_threads(in_worker=True) == 1  # one task per worker thread, one core each
+    monkeypatch.setenv(THREADS_ENV, "3")
+    assert task_threads(in_worker=True) == 3 and task_threads() == 3
+    monkeypatch.setenv(THREADS_ENV, "0")
+    assert task_threads(in_worker=True) is None  # no limit
+    monkeypatch.setenv(THREADS_ENV, "many")
+    assert task_threads(in_worker=True) == 1  # ignored (with a warning)
+    from tarspot.batch.manifest import FlightSpec
+
+    spec = FlightSpec(flight_id="a", videos=(Path("v.mp4"),), log=Path("l.bin"))
+    monkeypatch.setenv(THREADS_ENV, "2")
+    o = build_options(spec, Path("out"))
+    assert (o.threads, o.workers) == (2, 2)  # two cores: decode ahead in a second thread
+    monkeypatch.setenv(THREADS_ENV, "1")
+    o = build_options(spec, Path("out"))
+    assert (o.threads, o.workers) == (1, 1)

@@ -178,8 +178,8 @@ def run_batch(
     split_s : float or "auto", optional
         Split each video longer than ``1.5 × split_s`` into segments of about ``split_s`` seconds,
         analyzed as separate tasks and merged in order (needs ``AnalyzeOptions.time_range_s``).
-        ``"auto"``: the segment length that best balances the flights to run over the cluster's
-        worker threads (:func:`tarspot.batch.segments.auto_split_s`), or no split. A split flight
+        ``"auto"``: split only the flights whose split balances the tasks over the cluster's
+        worker threads (:func:`tarspot.batch.segments.auto_pieces`), if any. A split flight
         equals the unsplit one except at segment boundaries (docs/scale.md).
     progress : callable, optional
         ``progress(frames_done, frames_total, "frames")`` across all workers.
@@ -237,6 +237,7 @@ def run_batch(
 
     outcomes: dict[str, FlightOutcome] = {}
     flight_futures: dict[str, Any] = {}
+    plans: dict[str, list[tuple[float, float]] | None] = {}
     try:
         todo: list[FlightSpec] = []
         for spec in manifest.flights:
@@ -249,28 +250,45 @@ def run_batch(
                     source=spec.source, worker=rec.get("worker"))
             else:
                 todo.append(spec)
+        if todo:
+            from tarspot.batch.worker import register_warm_up
+
+            register_warm_up(client, [s.option_dict().get("thresholds") for s in todo])
         spans: dict[str, tuple[float, float, tuple[float, ...]] | None] = {}
+        pieces: dict[str, int] = {}
         split_len: float | None = None
         if split_s == "auto":
             spans = {s.flight_id: seg.video_duration_s(s) for s in todo}
             threads = int(sum(client.nthreads().values())) or 1
-            split_len = seg.auto_split_s([v[0] for v in spans.values() if v], threads)
-            log.info("auto split: %s", f"{split_len:.1f} s segments" if split_len else "no split")
+            durations = [(spans[s.flight_id] or (0.0,))[0] for s in todo]
+            pieces = dict(zip((s.flight_id for s in todo), seg.auto_pieces(durations, threads)))
+            log.info("auto split over %d worker threads: %s", threads, ", ".join(
+                f"{fid} in {n}" for fid, n in pieces.items() if n > 1) or "no split")
         elif split_s is not None:
             split_len = float(split_s)
+            spans = {s.flight_id: seg.video_duration_s(s) for s in todo}
+        for spec in todo:
+            n = pieces.get(spec.flight_id, 1)
+            plans[spec.flight_id] = (
+                seg.plan_for(spec, split_len, spans.get(spec.flight_id), pieces=n)
+                if (split_len or n > 1) else None)
+        # Longest task first (what Dask's queue then runs in order): the sizes are the videos'
+        # durations where known (a split), else their bytes; a split flight's segments count
+        # their share. Equal sizes keep the manifest order.
+        sizes = {s.flight_id: _task_size(s, spans.get(s.flight_id)) for s in todo}
         for spec in todo:
             fdir = out / "flights" / spec.flight_id
             fp = spec.fingerprint()
-            plan = seg.plan_for(spec, split_len, spans.get(spec.flight_id)) if split_len else None
+            plan = plans[spec.flight_id]
+            key = flight_key(spec, fp, token)
             if plan:
                 flight_futures[spec.flight_id] = seg.submit_split(
-                    client, spec, str(fdir), plan, token=token, force=overwrite,
-                    key=flight_key(spec, fp, token))
+                    client, spec, str(fdir), plan, token=token, force=overwrite, key=key,
+                    size=sizes[spec.flight_id])
             else:
-                key = flight_key(spec, fp, token)
                 flight_futures[spec.flight_id] = client.submit(
                     flight_fn, spec, str(fdir), token=token, task_key=key, force=overwrite,
-                    key=key, pure=False)
+                    key=key, pure=False, priority=seg.size_priority(sizes[spec.flight_id]))
         with lock:
             for o in outcomes.values():
                 status.flights_skipped += 1
@@ -352,7 +370,8 @@ def run_batch(
         "cluster": cluster.address if cluster else None,
         "workers": cluster.n_workers if cluster else None,
         "dashboard": cluster.dashboard if cluster else None,
-        "split_s": split_s if split_s != "auto" else f"auto ({split_len or 0:.1f} s)",
+        "split_s": split_s,
+        "segments": {fid: len(p) for fid, p in plans.items() if p},
         "finished_utc": _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
         "elapsed_s": round(elapsed, 2),
         "flights_elapsed_s": round(t_flights, 2),
@@ -361,6 +380,16 @@ def run_batch(
     return BatchResult(flights=flights_in_order, fields=tuple(field_outcomes), outputs=outputs,
                        cluster=cluster, elapsed_s=time.monotonic() - t0,
                        flights_elapsed_s=t_flights)
+
+
+def _task_size(spec: FlightSpec, span: tuple[float, float, tuple[float, ...]] | None) -> float:
+    """A flight's work estimate for ordering the tasks: video seconds if known, else MB."""
+    if span is not None:
+        return float(span[0])
+    try:
+        return sum(p.stat().st_size for p in spec.videos) / 1e6
+    except OSError:
+        return 0.0
 
 
 def _reduce_task(field: str, deps: Sequence[FlightOutcome], field_dir: str, *,

@@ -60,7 +60,8 @@ _KEY_ALIASES = {
     "name": "id",
 }
 #: Options that are not per-flight (the batch decides them).
-RESERVED_OPTIONS = ("out_dir", "overwrite", "time_range_s", "resume", "workers", "keep_checkpoint")
+RESERVED_OPTIONS = ("out_dir", "overwrite", "time_range_s", "resume", "workers", "threads",
+                    "keep_checkpoint")
 _UNIT_SUFFIXES = ("_s", "_m", "_frac", "_px", "_deg", "_hz", "_m_s", "_rad")
 _SAFE_ID = re.compile(r"[^A-Za-z0-9._-]+")
 

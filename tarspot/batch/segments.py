@@ -58,33 +58,60 @@ def _lpt_makespan(tasks: Sequence[float], workers: int) -> float:
     return max(load)
 
 
-def auto_split_s(durations_s: Sequence[float], workers: int, *, overhead_s: float = 5.0,
-                 max_pieces: int = 16) -> float | None:
-    """A segment length that balances ``durations_s`` over ``workers``, or None (no split pays).
+def plan_pieces(duration_s: float, pieces: int, *, start_s: float = 0.0
+                ) -> list[tuple[float, float]]:
+    """``pieces`` equal time ranges covering ``[start_s, start_s + duration_s)`` (last one open)."""
+    if pieces <= 1 or not (duration_s > 0 and math.isfinite(duration_s)):
+        return [(start_s, math.inf)]
+    step = duration_s / pieces
+    edges = [start_s + k * step for k in range(pieces)] + [math.inf]
+    return [(edges[k], edges[k + 1]) for k in range(pieces)]
 
-    Tries segment lengths ``d_max / k`` for k = 1..max_pieces and keeps the one with the
-    smallest estimated wall time: the LPT makespan of the resulting tasks plus ``overhead_s``
-    (seconds of video-equivalent work: setup, flight-level finish) per extra task spread over
-    the workers. Three equal flights on two workers: halves (6 tasks, 1.5 flights per worker)
-    instead of a 2 + 1 imbalance.
+
+def _piece_costs(durations: Sequence[float], pieces: Sequence[int], overhead_s: float
+                 ) -> list[float]:
+    out: list[float] = []
+    for d, n in zip(durations, pieces):
+        out += [d] if n <= 1 else [d / n + overhead_s] * n
+    return out
+
+
+def auto_pieces(durations_s: Sequence[float], workers: int, *, overhead_s: float = 5.0,
+                max_pieces: int = 16) -> list[int]:
+    """How many segments to cut each flight into so the tasks balance over ``workers``.
+
+    ``durations_s`` are the flights' video lengths (work is taken as proportional to them; an
+    unknown length counts as 0 and is never split). Starting from one task per flight, one more
+    segment is given to the flight whose split shortens the estimated wall time most - the
+    longest-processing-time-first schedule of all tasks, a segment of a split flight costing
+    ``d / n + overhead_s`` (its own setup, decode from a keyframe, the segment's finish and its
+    share of the merge) - until no split shortens it. Only what pays is split: three equal
+    flights on two workers -> one of them in halves (tasks 1, 1, 1/2, 1/2: 1.5 flights per
+    worker, one extra setup instead of three), one long video on two workers -> halves, two or
+    four equal flights -> no split.
     """
-    d = [float(x) for x in durations_s if x and math.isfinite(x) and x > 0]
-    if not d or workers <= 1:
-        return None
-    dmax = max(d)
-    best: tuple[float, float | None] = (_lpt_makespan(d, workers), None)
-    for k in range(2, max_pieces + 1):
-        L = dmax / k
-        tasks: list[float] = []
-        extra = 0
-        for x in d:
-            n = len(plan_segments(x, L))
-            tasks += [x / n] * n
-            extra += n - 1
-        est = _lpt_makespan(tasks, workers) + overhead_s * extra / workers
-        if est < best[0] - 1e-9:
-            best = (est, L)
-    return best[1]
+    d = [float(x) if x and math.isfinite(x) and x > 0 else 0.0 for x in durations_s]
+    pieces = [1] * len(d)
+    if workers <= 1 or not any(d):
+        return pieces
+    best = _lpt_makespan(_piece_costs(d, pieces, overhead_s), workers)
+    for _ in range(max_pieces * workers):
+        trial: tuple[float, int] | None = None
+        tried: set[tuple[float, int]] = set()
+        for i, (x, n) in enumerate(zip(d, pieces)):
+            if x <= 0 or n >= max_pieces or (x, n) in tried:
+                continue
+            tried.add((x, n))
+            cand = list(pieces)
+            cand[i] += 1
+            est = _lpt_makespan(_piece_costs(d, cand, overhead_s), workers)
+            if est < best - 1e-9 and (trial is None or est < trial[0]):
+                trial = (est, i)
+        if trial is None:
+            break
+        best = trial[0]
+        pieces[trial[1]] += 1
+    return pieces
 
 
 def video_duration_s(spec: FlightSpec) -> tuple[float, float, tuple[float, ...]] | None:
@@ -134,12 +161,15 @@ def supports_time_range() -> bool:
 
 
 def plan_for(spec: FlightSpec, split_s: float | None,
-             span: tuple[float, float, tuple[float, ...]] | None = None
-             ) -> list[tuple[float, float]] | None:
-    """The segments of ``spec`` for ``split_s`` (boundaries on keyframes), or None to run it as
-    one task. ``span`` is :func:`video_duration_s` of the video if already known.
+             span: tuple[float, float, tuple[float, ...]] | None = None, *,
+             pieces: int | None = None) -> list[tuple[float, float]] | None:
+    """The segments of ``spec`` (boundaries on keyframes), or None to run it as one task.
+
+    Either ``split_s`` (segments of about that length, :func:`plan_segments`) or ``pieces``
+    (that many equal segments, :func:`plan_pieces`). ``span`` is :func:`video_duration_s` of
+    the video if already known.
     """
-    if not split_s:
+    if not split_s and not (pieces and pieces > 1):
         return None
     if not supports_time_range():
         log.warning("--split-s ignored: this tarspot's AnalyzeOptions has no time_range_s field")
@@ -147,7 +177,10 @@ def plan_for(spec: FlightSpec, split_s: float | None,
     span = span or video_duration_s(spec)
     if span is None:
         return None
-    plan = plan_segments(span[0], split_s, start_s=span[1])
+    if pieces and pieces > 1:
+        plan = plan_pieces(span[0], pieces, start_s=span[1])
+    else:
+        plan = plan_segments(span[0], float(split_s or 0), start_s=span[1])
     return snap_to_keyframes(plan, span[2]) if len(plan) > 1 else None
 
 
@@ -262,13 +295,29 @@ def merge_split(spec: FlightSpec, flight_dir: str, parts: Sequence[FlightOutcome
                                frames_total=sum(p.frames_total or 0 for p in parts))
 
 
+#: Dask priority of a split flight's merge task: run it as soon as its segments are done (it
+#: is short, and the flight's result - and its field's reduce - wait on it).
+MERGE_PRIORITY = 1_000_000
+
+
+def size_priority(size: float) -> int:
+    """Dask priority of a task of ``size`` (higher runs first: longest task first)."""
+    return int(round(min(max(size, 0.0), 1e5) * 10))
+
+
 def submit_split(client: Any, spec: FlightSpec, flight_dir: str,
-                 plan: Sequence[tuple[float, float]], *, token: str, force: bool, key: str) -> Any:
-    """Submit the segment tasks and the merge task of one flight; returns the merge future."""
+                 plan: Sequence[tuple[float, float]], *, token: str, force: bool, key: str,
+                 size: float = 0.0) -> Any:
+    """Submit the segment tasks and the merge task of one flight; returns the merge future.
+
+    ``size`` is the flight's work estimate (the unit of :func:`size_priority`): each segment gets
+    the priority of its share.
+    """
     futs = []
     for k, rng in enumerate(plan):
         skey = f"{key}-seg{k:03d}"
         futs.append(client.submit(run_segment, spec, str(segment_dir(flight_dir, k)), rng, k=k,
-                                  token=token, task_key=skey, force=force, key=skey, pure=False))
+                                  token=token, task_key=skey, force=force, key=skey, pure=False,
+                                  priority=size_priority(size / len(plan))))
     return client.submit(merge_split, spec, flight_dir, futs, list(plan), token=token,
-                         task_key=key, force=force, key=key, pure=False)
+                         task_key=key, force=force, key=key, pure=False, priority=MERGE_PRIORITY)

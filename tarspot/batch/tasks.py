@@ -146,38 +146,58 @@ def _worker_name() -> str:
         return socket.gethostname()
 
 
-def _limit_threads() -> None:
-    """Keep a task inside its worker's thread budget (Dask's convention: a worker's nthreads).
+THREADS_ENV = "TARSPOT_TASK_THREADS"
 
-    Dask's nanny already sets OMP/MKL/OpenBLAS to one thread; OpenCV's pool and numba's parallel
-    LUT gather would otherwise each start one thread per core in every worker process, and N
-    single-threaded workers on N cores would run N² threads. Outside a Dask worker: no change.
-    ``TARSPOT_TASK_THREADS`` overrides the budget (``0``: no limit).
+
+def task_threads(*, in_worker: bool | None = None) -> int | None:
+    """The CPU thread budget of one analyze task on this process, or None (no limit).
+
+    Dask's convention: a worker thread runs one task, and a task uses one core (the nanny sets
+    ``OMP_NUM_THREADS=1`` and friends for the same reason). So inside a Dask worker an analyze
+    runs single-threaded - FFmpeg's decoder, OpenCV's pool and numba's LUT gather on one thread,
+    frames decoded inline - and N single-threaded workers on N cores never oversubscribe them.
+    ``TARSPOT_TASK_THREADS=N`` in the workers' environment gives each task N threads (for
+    workers with fewer task slots than cores); ``0`` lifts the limit. Outside a Dask worker
+    (tests calling a task directly): no limit. ``in_worker`` says where this runs when known
+    (a worker plugin's setup runs outside a task, where Dask's ``get_worker`` cannot tell).
     """
-    try:
-        from distributed import get_worker
-
-        nthreads = int(get_worker().state.nthreads)
-    except (ImportError, ValueError, AttributeError):
-        return
-    override = os.environ.get("TARSPOT_TASK_THREADS", "").strip()
+    override = os.environ.get(THREADS_ENV, "").strip()
     if override:
         try:
-            nthreads = int(override)
+            n = int(override)
         except ValueError:
-            log.warning("TARSPOT_TASK_THREADS=%r is not an integer: ignored", override)
-        if nthreads <= 0:
-            return
+            log.warning("%s=%r is not an integer: ignored", THREADS_ENV, override)
+        else:
+            return n if n > 0 else None
+    if in_worker is None:
+        try:
+            from distributed import get_worker
+
+            get_worker()
+            in_worker = True
+        except (ImportError, ValueError):
+            in_worker = False
+    return 1 if in_worker else None
+
+
+def limit_threads(n: int | None) -> None:
+    """Cap OpenCV's pool (process-wide) and numba's parallel kernels (this thread) at ``n``.
+
+    For a tarspot whose ``AnalyzeOptions`` has no ``threads`` field; with it, analyze applies the
+    budget itself (FFmpeg's decoder threads included). ``None``: no change.
+    """
+    if n is None:
+        return
     try:
         import cv2
 
-        cv2.setNumThreads(max(1, nthreads))
+        cv2.setNumThreads(max(1, n))
     except Exception:  # cv2 missing or odd build: nothing to limit
         pass
     try:
         import numba
 
-        numba.set_num_threads(max(1, min(numba.get_num_threads(), nthreads)))
+        numba.set_num_threads(max(1, min(int(getattr(numba.config, "NUMBA_NUM_THREADS", n)), n)))
     except Exception:  # numba missing or its threading layer refuses: leave it
         pass
 
@@ -279,8 +299,12 @@ def build_options(spec: FlightSpec, out_dir: Path, *,
         kw["overwrite"] = True
     if "resume" in names:
         kw["resume"] = True
-    if "workers" in names:
-        kw["workers"] = 1  # one Dask worker process = one core
+    budget = task_threads()
+    if "threads" in names:
+        kw["threads"] = budget
+    if "workers" in names and budget is not None:
+        # decode ahead in a second thread only when the task may use two cores
+        kw["workers"] = 1 if budget < 2 else 2
     if time_range_s is not None:
         if "time_range_s" not in names:
             from tarspot.errors import DependencyError
@@ -363,10 +387,11 @@ def run_flight(
             from tarspot.errors import InputError
 
             raise InputError("; ".join(missing))
-        _limit_threads()
         fn = analyze_fn or _default_analyze()
         options = build_options(spec, out, time_range_s=time_range_s, options_cls=options_cls,
                                 extra=extra_options)
+        if not hasattr(options, "threads"):
+            limit_threads(task_threads())
         reporter.emit(0, None, "frames", state="started")
         result = fn(spec.video, spec.log, options, progress=reporter)
         outcome = FlightOutcome(status="done", summary=_summary_of(result), worker=worker,

@@ -117,7 +117,9 @@ class _StatusLine:
 @click.option("--split-s", default=None, metavar="SECONDS|auto",
               help="Split videos longer than 1.5x this into segments of about this length, "
                    "analyzed as separate tasks and merged in order (few long flights on many "
-                   "workers); 'auto' picks the length that balances the flights over the workers.")
+                   "workers); 'auto' splits only the flights whose split balances the work over "
+                   "the workers. A split flight can differ from `tarspot analyze` at segment "
+                   "boundaries.")
 @click.option("--option", "options", multiple=True, metavar="KEY=VALUE",
               help="Analyze option for every flight (manifest values win), e.g. --option space=hsv.")
 @click.option("--no-dashboard", is_flag=True, help="Do not serve the Dask dashboard locally.")
