@@ -1,22 +1,32 @@
 """Benchmark ``tarspot batch`` on this machine (issue 8).
 
-Two comparisons, side by side, on synthetic surveys (real DataFlash log + H.264 video, built once
-and cached in ``--workdir``):
+Side by side, on synthetic surveys (real DataFlash log + H.264 video from the analyze tests'
+builder, built once and cached in ``--workdir``):
 
-1. three flights analyzed one after another with ``pipeline.analyze`` (what a loop over
-   ``tarspot analyze`` does) vs ``run_batch`` on a 2-worker LocalCluster, without and with
-   ``split_s="auto"`` (three equal flights on two workers cannot beat 1.5x without splitting);
-2. one long video on the same 2 workers: one task vs split into segments.
+1. three flights analyzed one after another with ``pipeline.analyze`` at its defaults (what a
+   loop over ``tarspot analyze`` does: multi-threaded) vs ``run_batch`` on a 2-worker
+   LocalCluster, without and with ``split_s="auto"`` (three equal flights on two workers cannot
+   beat 1.5x without splitting one);
+2. one long video: ``analyze``, one batch task, and split into segments on the same 2 workers;
+3. the same as commands a user types, start-up included (``tarspot analyze`` x 3 vs
+   ``tarspot batch``);
+4. sequential ``analyze`` confined to one core: what analyze's own threads gain, and so the
+   ideal bound of two single-threaded workers.
 
-Both sides are warmed up first (imports, colour LUT, numba) so the figures compare steady-state
-work; the LocalCluster start-up is timed separately. Run:
+In-process rows are steady state: the sequential side analyzes a small warm-up survey first, the
+batch side runs a warm-up batch (its worker plugin loads imports, colour table and numba; one
+task per worker); the LocalCluster start-up is timed separately. CPU seconds: the analysing
+process for ``analyze``; every worker plus the client process (which hosts the LocalCluster's
+scheduler and nannies) for the batch; the children's rusage for the commands. "cores busy" =
+CPU s / wall s. ``--repeat N`` interleaves N repetitions and reports medians (ranges of the
+speed-ups). Run:
 
-    python bench/bench_batch.py                 # defaults: 3 x 60 s and 1 x 180 s at 480x270
+    python bench/bench_batch.py --repeat 3      # 3 x 60 s and 1 x 180 s at 640x360
     python bench/bench_batch.py --quick         # 3 x 20 s and 1 x 60 s at 320x180 (a smoke run)
     python bench/bench_batch.py --json out.json
 
-Prints a Markdown table (the one in docs/scale.md) and the load average, since the machine may be
-shared.
+Prints a Markdown table (the one in docs/scale.md) with the load average, since the machine may
+be shared: the speed-ups need idle cores.
 """
 
 from __future__ import annotations
@@ -59,18 +69,6 @@ def write_manifest(path: Path, rows: list[tuple[str, Path]]) -> Path:
     return path
 
 
-def _warm_worker() -> str:
-    import numpy as np
-
-    from tarspot.color import LutSegmenter, resolve_sets
-
-    seg = LutSegmenter(resolve_sets(None))
-    seg.bits(np.zeros((16, 16, 3), np.uint8))
-    import tarspot.pipeline  # noqa: F401
-
-    return "warm"
-
-
 def timed(fn: Any) -> tuple[float, Any]:
     t0 = time.perf_counter()
     out = fn()
@@ -98,6 +96,13 @@ def cpu_timed(fn: Any, cpu: Any) -> tuple[float, float, Any]:
     return wall, cpu()[0] - c0, out
 
 
+def client_and_workers_cpu(client: Any) -> tuple[float, float]:
+    """CPU seconds of the whole batch side: the worker processes plus this process (the client,
+    and for a LocalCluster the scheduler and the nannies), and the largest worker's peak RSS."""
+    w, rss = workers_cpu(client)
+    return w + _proc_cpu()[0], rss
+
+
 PINNED = """
 import os, sys, time, json
 os.sched_setaffinity(0, {{0}})  # before any thread exists: every thread of analyze inherits it
@@ -118,8 +123,9 @@ print(json.dumps([t1 - t0, c1.user + c1.system - c0.user - c0.system,
 
 
 def pinned_baseline(warm: Path, short: Path, long: Path, runs: Path) -> list[float]:
-    """Sequential analyze of the 3 flights and of the long video on ONE core (a subprocess
-    pinned with sched_setaffinity): the per-core baseline the batch scales from."""
+    """Sequential analyze (its default threads) of the 3 flights and of the long video confined
+    to ONE core (a subprocess pinned with sched_setaffinity): how much analyze's own threads
+    gain over a single core, and so the ideal bound of two single-core workers."""
     import subprocess
 
     code = PINNED.format(warm=warm, short=short, long=long, runs=runs)
@@ -128,23 +134,55 @@ def pinned_baseline(warm: Path, short: Path, long: Path, runs: Path) -> list[flo
     return out
 
 
-def cli_runs(short: Path, manifest: Path, runs: Path, workers: int) -> tuple[float, float]:
-    """What a user types: a shell loop of three ``tarspot analyze`` vs one ``tarspot batch``
-    (each command pays its own start-up: imports, LUT, and for batch the LocalCluster)."""
+def _children_cpu() -> float:
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def run_cmd(args: list[str]) -> tuple[float, float]:
+    """(wall s, CPU s) of one command; the CPU includes its children (a LocalCluster's workers
+    are children of the ``tarspot batch`` process, reaped by it, so they count)."""
     import subprocess
 
+    c0, t0 = _children_cpu(), time.perf_counter()
+    r = subprocess.run(args, capture_output=True, text=True)
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - c0
+    if r.returncode != 0:
+        raise SystemExit(f"{' '.join(args[3:6])} failed ({r.returncode}): {r.stderr[-2000:]}")
+    return wall, cpu
+
+
+def cli_runs(short: Path, manifest: Path, runs: Path, workers: int) -> dict[str, tuple[float, float]]:
+    """What a user types, start-up included (imports, LUT, and for batch the LocalCluster):
+    a shell loop of three ``tarspot analyze`` vs one ``tarspot batch``, without and with
+    ``--split-s auto``. Values: (wall s, CPU s)."""
     tarspot = [sys.executable, "-m", "tarspot", "-q"]
-    t0 = time.perf_counter()
+    out: dict[str, tuple[float, float]] = {}
+    walls, cpus = 0.0, 0.0
     for i in (1, 2, 3):
-        subprocess.run([*tarspot, "analyze", str(short / "flight.mp4"), str(short / "flight.bin"),
+        w, c = run_cmd([*tarspot, "analyze", str(short / "flight.mp4"), str(short / "flight.bin"),
                         "--out", str(runs / "cli_seq" / f"f{i}"), "--overwrite", "--no-resume",
-                        "--sync", "manual", "--time-offset", "5.0"], check=True,
-                       capture_output=True)
-    t1 = time.perf_counter()
-    subprocess.run([*tarspot, "batch", str(manifest), "--workers", str(workers), "--out",
-                    str(runs / "cli_batch"), "--overwrite", "--no-dashboard"], check=True,
-                   capture_output=True)
-    return t1 - t0, time.perf_counter() - t1
+                        "--sync", "manual", "--time-offset", "5.0"])
+        walls, cpus = walls + w, cpus + c
+    out["seq"] = (walls, cpus)
+    for name, extra in (("batch", []), ("batch_auto", ["--split-s", "auto"])):
+        out[name] = run_cmd([*tarspot, "batch", str(manifest), "--workers", str(workers),
+                             "--out", str(runs / f"cli_{name}"), "--overwrite",
+                             "--no-dashboard", *extra])
+    return out
+
+
+def _split_label(out: Path) -> str:
+    segs = json.loads((out / "batch.json").read_text()).get("segments") or {}
+    return ", ".join(f"{k} in {v}" for k, v in segs.items()) or "no split"
+
+
+def _median(xs: list[float]) -> float:
+    ys = sorted(xs)
+    n = len(ys)
+    return ys[n // 2] if n % 2 else 0.5 * (ys[n // 2 - 1] + ys[n // 2])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -152,8 +190,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/tarspot-bench-batch"))
     ap.add_argument("--duration", type=float, default=60.0, help="seconds per flight (x3)")
     ap.add_argument("--long", type=float, default=180.0, help="seconds of the long video")
-    ap.add_argument("--size", default="480x270", help="video WIDTHxHEIGHT")
+    ap.add_argument("--size", default="640x360", help="video WIDTHxHEIGHT")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="repeat every measurement (interleaved) and report medians and ranges")
+    ap.add_argument("--no-cli", action="store_true", help="skip the command-line rows")
     ap.add_argument("--quick", action="store_true", help="3 x 20 s, 1 x 60 s, 320x180")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     a = ap.parse_args(argv)
@@ -172,28 +213,27 @@ def main(argv: list[str] | None = None) -> int:
     warm = ensure_flight(root, 6.0, 320, 180, seed=9)
     m3 = read_manifest(write_manifest(root / "three.csv", [(f"f{i}", short) for i in (1, 2, 3)]))
     m1 = read_manifest(write_manifest(root / "long.csv", [("long", long)]))
+    mw = read_manifest(write_manifest(root / "warm.csv", [("w1", warm), ("w2", warm)]))
     runs = root / "runs"
     shutil.rmtree(runs, ignore_errors=True)
 
     def opts(out: Path) -> AnalyzeOptions:
         return AnalyzeOptions(out_dir=str(out), sync="manual", time_offset_s=5.0, overwrite=True)
 
+    rows: dict[str, list[tuple[float, float]]] = {}  # name -> [(wall, cpu)] per repetition
+    flights_done: dict[str, list[float]] = {}
+    loads: list[tuple[float, float, float]] = []
+    splits: dict[str, str] = {}
+
+    def add(name: str, wall: float, cpu: float) -> None:
+        rows.setdefault(name, []).append((wall, cpu))
+
     analyze(warm / "flight.mp4", warm / "flight.bin", opts(runs / "warm"))
-    t_seq, c_seq, _ = cpu_timed(lambda: [analyze(short / "flight.mp4", short / "flight.bin",
-                                                 opts(runs / "seq" / f"f{i}")) for i in (1, 2, 3)],
-                                _proc_cpu)
-    t_one, c_one, _ = cpu_timed(lambda: analyze(long / "flight.mp4", long / "flight.bin",
-                                                opts(runs / "seq_long")), _proc_cpu)
-    pin = pinned_baseline(warm, short, long, runs) if hasattr(os, "sched_setaffinity") else None
-    cli_seq, cli_batch = cli_runs(short, root / "three.csv", runs, a.workers)
-    fig: dict[str, Any] = {"cli_seq_s": cli_seq, "cli_batch_s": cli_batch, "pinned_1core": pin, "flight_s": a.duration, "long_s": a.long, "size": f"{w}x{h}",
-                           "workers": a.workers, "seq_three_s": t_seq, "seq_three_cpu_s": c_seq,
-                           "analyze_long_s": t_one, "analyze_long_cpu_s": c_one,
-                           "analyze_peak_rss_mb": _proc_cpu()[1]}
+    fig: dict[str, Any] = {"flight_s": a.duration, "long_s": a.long, "size": f"{w}x{h}",
+                           "workers": a.workers, "repeat": a.repeat}
     t_start = time.perf_counter()
     with open_client(workers=a.workers, dashboard=False) as (client, info):
         fig["cluster_start_s"] = time.perf_counter() - t_start
-        client.run(_warm_worker)
 
         def batch(man: Any, out: str, **kw: Any) -> Any:
             res = run_batch(man, runs / out, client=client, cluster=info, overwrite=True, **kw)
@@ -203,60 +243,100 @@ def main(argv: list[str] | None = None) -> int:
             return res
 
         def cpu() -> tuple[float, float]:
-            return workers_cpu(client)
+            return client_and_workers_cpu(client)
 
-        fig["batch_three_s"], fig["batch_three_cpu_s"], r = cpu_timed(lambda: batch(m3, "b3"), cpu)
-        fig["batch_three_flights_s"] = r.flights_elapsed_s
-        fig["batch_three_auto_s"], fig["batch_three_auto_cpu_s"], r = cpu_timed(
-            lambda: batch(m3, "b3auto", split_s="auto"), cpu)
-        fig["batch_three_auto_flights_s"] = r.flights_elapsed_s
-        fig["auto_split"] = str(json.loads((runs / "b3auto" / "batch.json").read_text())["split_s"])
-        fig["batch_long_unsplit_s"], fig["batch_long_unsplit_cpu_s"], r = cpu_timed(
-            lambda: batch(m1, "l1"), cpu)
-        fig["batch_long_unsplit_flights_s"] = r.flights_elapsed_s
-        fig["batch_long_split_s"], fig["batch_long_split_cpu_s"], r = cpu_timed(
-            lambda: batch(m1, "l2", split_s="auto"), cpu)
-        fig["batch_long_split_flights_s"] = r.flights_elapsed_s
-        fig["long_split"] = str(json.loads((runs / "l2" / "batch.json").read_text())["split_s"])
+        # the product's own warm-up (worker plugin: imports, colour table, numba), then one task
+        # on each worker, as the sequential side's warm-up analyze
+        fig["batch_warm_up_s"] = timed(lambda: batch(mw, "warm"))[0]
+        for _rep in range(a.repeat):
+            loads.append(os.getloadavg())
+            wall, c, _ = cpu_timed(lambda: [analyze(short / "flight.mp4", short / "flight.bin",
+                                                    opts(runs / "seq" / f"f{i}"))
+                                            for i in (1, 2, 3)], _proc_cpu)
+            add("seq3", wall, c)
+            for name, kw in (("batch3", {}), ("batch3_auto", {"split_s": "auto"})):
+                wall, c, r = cpu_timed(lambda kw=kw, name=name: batch(m3, name, **kw), cpu)
+                add(name, wall, c)
+                flights_done.setdefault(name, []).append(r.flights_elapsed_s)
+            splits["batch3_auto"] = _split_label(runs / "batch3_auto")
+            wall, c, _ = cpu_timed(lambda: analyze(long / "flight.mp4", long / "flight.bin",
+                                                   opts(runs / "seq_long")), _proc_cpu)
+            add("long_analyze", wall, c)
+            for name, kw in (("long_batch", {}), ("long_split", {"split_s": "auto"})):
+                wall, c, r = cpu_timed(lambda kw=kw, name=name: batch(m1, name, **kw), cpu)
+                add(name, wall, c)
+                flights_done.setdefault(name, []).append(r.flights_elapsed_s)
+            splits["long_split"] = _split_label(runs / "long_split")
+            loads.append(os.getloadavg())
         fig["worker_peak_rss_mb"] = cpu()[1]
-    fig["speedup_three"] = t_seq / fig["batch_three_s"]
-    fig["speedup_three_auto"] = t_seq / fig["batch_three_auto_s"]
-    fig["speedup_long_split"] = fig["batch_long_unsplit_s"] / fig["batch_long_split_s"]
-    if pin:
-        fig["speedup_three_vs_1core"] = pin[0] / fig["batch_three_s"]
-        fig["speedup_three_auto_vs_1core"] = pin[0] / fig["batch_three_auto_s"]
-    fig["loadavg"] = os.getloadavg()
-    print(f"\n{a.workers} workers, flights {a.duration:.0f} s and {a.long:.0f} s at {w}x{h}, "
-          f"load average {fig['loadavg'][0]:.1f} (cluster start {fig['cluster_start_s']:.1f} s)\n")
-    print("| run | wall s | flights done at s | worker CPU s | cores busy | speed-up |")
+    fig["analyze_peak_rss_mb"] = _proc_cpu()[1]
+    pin = pinned_baseline(warm, short, long, runs) if hasattr(os, "sched_setaffinity") else None
+    if not a.no_cli:
+        for _rep in range(a.repeat):
+            loads.append(os.getloadavg())
+            for k, v in cli_runs(short, root / "three.csv", runs, a.workers).items():
+                add(f"cli_{k}", *v)
+            loads.append(os.getloadavg())
+    fig["rows"] = rows
+    fig["flights_done_s"] = flights_done
+    fig["splits"] = splits
+    fig["pinned_1core"] = pin
+    fig["loadavg"] = loads
+
+    def med(name: str, i: int = 0) -> float:
+        return _median([v[i] for v in rows[name]])
+
+    def ratios(base: str, name: str) -> list[float]:
+        return [b[0] / x[0] for b, x in zip(rows[base], rows[name])]
+
+    def speed(base: str, name: str) -> str:
+        rs = ratios(base, name)
+        txt = f"{_median(rs):.2f}x"
+        return txt + (f" ({min(rs):.2f}-{max(rs):.2f})" if len(rs) > 1 else "")
+
+    fig["speedup_three"] = _median(ratios("seq3", "batch3"))
+    fig["speedup_three_auto"] = _median(ratios("seq3", "batch3_auto"))
+    fig["speedup_long_split"] = _median(ratios("long_batch", "long_split"))
+    fig["speedup_long_split_vs_analyze"] = _median(ratios("long_analyze", "long_split"))
+    la = [x[0] for x in loads]
+    print(f"\n{a.workers} workers, 3 x {a.duration:.0f} s flights and one {a.long:.0f} s video at "
+          f"{w}x{h}; {a.repeat} interleaved repetition(s), load average (1 min) "
+          f"{min(la):.2f}-{max(la):.2f} (cluster start {fig['cluster_start_s']:.1f} s, batch "
+          f"warm-up {fig['batch_warm_up_s']:.1f} s)\n")
+    print("| run | wall s | flights done at s | CPU s | cores busy | speed-up |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
 
-    def row(name: str, wall: float, done: float | None, cpu_s: float, speed: str) -> None:
-        d = "-" if done is None else f"{done:.1f}"
-        print(f"| {name} | {wall:.1f} | {d} | {cpu_s:.1f} | {cpu_s / wall:.2f} | {speed} |")
+    def row(label: str, name: str, sp: str) -> None:
+        fd = flights_done.get(name)
+        d = "-" if not fd else f"{_median(fd):.2f}"
+        wall, c = med(name), med(name, 1)
+        print(f"| {label} | {wall:.2f} | {d} | {c:.2f} | {c / wall:.2f} | {sp} |")
 
     if pin:
-        row("3 flights, sequential `analyze`, 1 core", pin[0], None, pin[1],
-            f"{pin[0] / t_seq:.2f}x")
-    row("3 flights, sequential `analyze`", t_seq, None, c_seq, "1.00x")
-    row(f"3 flights, `batch --workers {a.workers}`", fig["batch_three_s"],
-        fig["batch_three_flights_s"], fig["batch_three_cpu_s"], f"{fig['speedup_three']:.2f}x")
-    row(f"3 flights, `batch --workers {a.workers} --split-s auto` ({fig['auto_split']})",
-        fig["batch_three_auto_s"], fig["batch_three_auto_flights_s"],
-        fig["batch_three_auto_cpu_s"], f"{fig['speedup_three_auto']:.2f}x")
+        print(f"| 3 flights, sequential `analyze`, 1 core | {pin[0]:.2f} | - | {pin[1]:.2f} | "
+              f"{pin[1] / pin[0]:.2f} | - |")
+    row("3 flights, sequential `analyze`", "seq3", "1.00x")
+    row(f"3 flights, `batch --workers {a.workers}`", "batch3", speed("seq3", "batch3"))
+    row(f"3 flights, `batch --workers {a.workers} --split-s auto` ({splits['batch3_auto']})",
+        "batch3_auto", speed("seq3", "batch3_auto"))
     if pin:
-        row("long video, `analyze`, 1 core", pin[2], None, pin[3], "-")
-    row("long video, `analyze` in-process", t_one, None, c_one, "-")
-    row("long video, batch, one task", fig["batch_long_unsplit_s"],
-        fig["batch_long_unsplit_flights_s"], fig["batch_long_unsplit_cpu_s"], "1.00x")
-    row(f"long video, batch, split ({fig['long_split']})", fig["batch_long_split_s"],
-        fig["batch_long_split_flights_s"], fig["batch_long_split_cpu_s"],
-        f"{fig['speedup_long_split']:.2f}x")
-    print(f"\ncommands: 3 x `tarspot analyze` {cli_seq:.1f} s, `tarspot batch --workers "
-          f"{a.workers}` {cli_batch:.1f} s (start-up included): {cli_seq / cli_batch:.2f}x")
+        print(f"| long video, `analyze`, 1 core | {pin[2]:.2f} | - | {pin[3]:.2f} | "
+              f"{pin[3] / pin[2]:.2f} | - |")
+    row("long video, `analyze`", "long_analyze", "-")
+    row("long video, batch, one task", "long_batch", "1.00x")
+    row(f"long video, batch, split ({splits['long_split']})", "long_split",
+        speed("long_batch", "long_split") + f"; vs `analyze` {speed('long_analyze', 'long_split')}")
+    if "cli_seq" in rows:
+        row("commands: 3 x `tarspot analyze`", "cli_seq", "1.00x")
+        row(f"commands: `tarspot batch --workers {a.workers}`", "cli_batch",
+            speed("cli_seq", "cli_batch"))
+        row(f"commands: `tarspot batch --workers {a.workers} --split-s auto`", "cli_batch_auto",
+            speed("cli_seq", "cli_batch_auto"))
     if pin:
-        print(f"\nvs sequential analyze on 1 core: batch {fig['speedup_three_vs_1core']:.2f}x, "
-              f"batch --split-s auto {fig['speedup_three_auto_vs_1core']:.2f}x")
+        t3 = med("seq3")
+        print(f"\nanalyze's own threads vs one core: {pin[0] / t3:.2f}x (3 flights), "
+              f"{pin[2] / med('long_analyze'):.2f}x (long video); ideal bound for "
+              f"{a.workers} single-core workers: {a.workers * t3 / pin[0]:.2f}x")
     print(f"\npeak RSS: analyze in-process {fig['analyze_peak_rss_mb']:.0f} MB, "
           f"largest worker {fig['worker_peak_rss_mb']:.0f} MB")
     if a.json:
