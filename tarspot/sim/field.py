@@ -26,6 +26,7 @@ import functools
 import logging
 import math
 import os
+import threading
 import tomllib
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -398,16 +399,14 @@ def _uniform(*keys: Any) -> NDArray[np.float64]:
     return (_hash(*keys) >> np.uint64(11)).astype(np.float64) * (1.0 / (1 << 53))
 
 
-def _interp_matrix(coords: NDArray[Any], lattice0: int, n_lattice: int) -> NDArray[np.float32]:
-    """Smoothstep interpolation weights from lattice nodes to sample coordinates (dense)."""
+def _interp_weights(
+    coords: NDArray[Any], lattice0: int
+) -> tuple[NDArray[np.int64], NDArray[np.float32], NDArray[np.float32]]:
+    """Smoothstep interpolation: lower lattice node (from ``lattice0``) and the two weights."""
     i = np.floor(coords).astype(np.int64)
     f = coords - i
     w = f * f * (3 - 2 * f)
-    m = np.zeros((len(coords), n_lattice), np.float32)
-    rows = np.arange(len(coords))
-    m[rows, i - lattice0] = 1 - w
-    m[rows, i - lattice0 + 1] = w
-    return m
+    return i - lattice0, (1 - w).astype(np.float32), w.astype(np.float32)
 
 
 def value_noise(
@@ -432,9 +431,13 @@ def value_noise(
     iy = np.arange(y0, y0 + ly)[:, None]
     ix = np.arange(x0, x0 + lx)[None, :]
     lat = (_uniform(seed, salt, iy, ix) * 2 - 1).astype(np.float32)
-    wy = _interp_matrix(yc, y0, ly)
-    wx = _interp_matrix(xc, x0, lx)
-    out: NDArray[np.float32] = (wy @ lat @ wx.T).astype(np.float32, copy=False)
+    # separable smoothstep interpolation between the two neighbouring lattice nodes (a gather,
+    # not a product with the dense weight matrices: multithreaded BLAS on those thin matrices
+    # spent more time spinning than computing)
+    ky, wy0, wy1 = _interp_weights(yc, y0)
+    kx, wx0, wx1 = _interp_weights(xc, x0)
+    rows = lat[ky] * wy0[:, None] + lat[ky + 1] * wy1[:, None]
+    out: NDArray[np.float32] = np.asarray(rows[:, kx] * wx0 + rows[:, kx + 1] * wx1, np.float32)
     return out
 
 
@@ -557,6 +560,10 @@ class Field:
         self.config = FieldConfig.load(config)
         self.cache_tiles = int(cache_tiles)
         self._tiles: OrderedDict[tuple[int, int, float], Raster] = OrderedDict()
+        # tiles may be generated ahead in another thread (SurveyRenderer's prefetch): the cache
+        # and the set of tiles being generated are guarded by a lock
+        self._tiles_lock = threading.Lock()
+        self._tiles_pending: dict[tuple[int, int, float], threading.Event] = {}
         self._noise_tables: dict[int, NDArray[np.float32]] = {}
         self._smooth_tables: dict[tuple[int, int], NDArray[np.float32]] = {}
         lay = self.config.layout
@@ -707,16 +714,42 @@ class Field:
     def tile(self, ty: int, tx: int, texel_m: float) -> Raster:
         """Tile ``(ty, tx)`` of :attr:`TILE_PX` texels (cached); tile (0, 0) starts at NE (0, 0)."""
         key = (ty, tx, float(texel_m))
-        hit = self._tiles.get(key)
-        if hit is not None:
-            self._tiles.move_to_end(key)
-            return hit
+        with self._tiles_lock:
+            hit = self._tiles.get(key)
+            if hit is not None:
+                self._tiles.move_to_end(key)
+                return hit
+            busy = self._tiles_pending.get(key)
+            if busy is None:
+                self._tiles_pending[key] = threading.Event()
+        if busy is not None:  # another thread is generating it: wait for that one
+            busy.wait()
+            with self._tiles_lock:
+                hit = self._tiles.get(key)
+            if hit is not None:
+                return hit
+            # (it failed, or was evicted already: generate it here)
         size = self.TILE_PX * texel_m
-        r = self.render_window(ty * size, tx * size, self.TILE_PX, self.TILE_PX, texel_m)
-        self._tiles[key] = r
-        while len(self._tiles) > self.cache_tiles:
-            self._tiles.popitem(last=False)
+        try:
+            r = self.render_window(ty * size, tx * size, self.TILE_PX, self.TILE_PX, texel_m)
+        except BaseException:
+            if busy is None:
+                with self._tiles_lock:
+                    self._tiles_pending.pop(key).set()
+            raise
+        with self._tiles_lock:
+            self._tiles[key] = r
+            while len(self._tiles) > self.cache_tiles:
+                self._tiles.popitem(last=False)
+            if busy is None:
+                self._tiles_pending.pop(key).set()
         return r
+
+    def has_tile(self, ty: int, tx: int, texel_m: float) -> bool:
+        """Whether tile ``(ty, tx)`` is cached or being generated."""
+        key = (ty, tx, float(texel_m))
+        with self._tiles_lock:
+            return key in self._tiles or key in self._tiles_pending
 
     def render_window(
         self,
