@@ -67,6 +67,9 @@ GRAVITY_M_S2 = 9.80665
 _BLUR_REGIONS = 3  # motion blur is applied per region of a 3 x 3 grid (rotation blurs unevenly)
 SKY_RGB = (186.0, 202.0, 226.0)
 _SALT_CLOUD = 71
+_PREFETCH_S = 1.0  # field tiles are generated this far ahead of the camera (video seconds)
+_ENCODE_QUEUE = 4
+_LAZY_SOIL_FRAC = 0.4  # frames rendered but not yet encoded (bounds memory)
 
 
 @dataclass(frozen=True)
@@ -154,50 +157,169 @@ class Trajectory:
 # ---------------------------------------------------------------------- frame renderer
 
 
-@numba.njit(parallel=True, cache=True, fastmath=True)
+@numba.njit(parallel=True, cache=True, nogil=True)
 def _compose(
     canopy: NDArray[np.uint8],
+    soil_img: NDArray[np.uint8],
     soil: NDArray[np.uint8],
-    shade_c: NDArray[np.float32],
+    smx: NDArray[np.float32],
+    smy: NDArray[np.float32],
     step: int,
+    sky: NDArray[np.float32],
+    shade_c: NDArray[np.float32],
+    shade_step: int,
     wb: NDArray[np.float32],
-) -> NDArray[np.uint8]:  # pragma: no cover - compiled
+) -> tuple[NDArray[np.uint8], int]:  # pragma: no cover - compiled
     """``(canopy over soil by alpha) * shade * white balance`` -> uint8 RGB, one fused pass.
 
-    ``shade_c`` is the brightness on a coarse grid (node (i, j) at pixel (i*step, j*step)),
-    interpolated bilinearly here.
+    ``canopy`` is the remapped canopy layer (H, W, 4). The soil layer is either given remapped
+    (``soil_img`` of the image's size) or, when ``soil_img`` is smaller, sampled here only
+    where the canopy is not opaque: from the soil mosaic ``soil`` at the texel coordinates
+    ``smx/smy`` of the coarse ray-map grid (node (i, j) at pixel (i*step, j*step); -1e5 = no
+    ground), interpolated as ``cv2.warpAffine`` upsamples them and sampled as ``cv2.remap``
+    INTER_LINEAR does (1/32 texel, exact integer weights; sky outside the mosaic) - the same
+    values a full soil remap gives, for the ~15 % of pixels a closed canopy leaves.
+    ``shade_c`` is the brightness on a coarse grid of spacing ``shade_step``, interpolated
+    bilinearly. Returns the image and the number of pixels that needed the soil.
     """
-    h, w = soil.shape[0], soil.shape[1]
-    gh, gw = shade_c.shape[0], shade_c.shape[1]
+    h, w = canopy.shape[0], canopy.shape[1]
+    lazy = soil_img.shape[0] != h or soil_img.shape[1] != w
+    mh, mw = soil.shape[0], soil.shape[1]
+    gh, gw = smx.shape[0], smx.shape[1]
+    sh, sw = shade_c.shape[0], shade_c.shape[1]
     inv = np.float32(1.0 / step)
+    inv_s = np.float32(1.0 / shade_step)
     ix0 = np.empty(w, np.int64)
-    ix1 = np.empty(w, np.int64)
     fxs = np.empty(w, np.float32)
+    jx0 = np.empty(w, np.int64)
+    gxs = np.empty(w, np.float32)
     for x in range(w):
         gx = x * inv
         i = min(int(gx), gw - 2) if gw > 1 else 0
         ix0[x] = i
-        ix1[x] = i + 1 if gw > 1 else 0
         fxs[x] = min(gx - i, np.float32(1.0)) if gw > 1 else np.float32(0.0)
+        sx = x * inv_s
+        j = min(int(sx), sw - 2) if sw > 1 else 0
+        jx0[x] = j
+        gxs[x] = min(sx - j, np.float32(1.0)) if sw > 1 else np.float32(0.0)
+    i1 = 1 if gw > 1 else 0
+    j1 = 1 if sw > 1 else 0
+    sky0, sky1, sky2 = int(sky[0]), int(sky[1]), int(sky[2])
+    wb0, wb1, wb2 = wb[0], wb[1], wb[2]
+    inv255 = np.float32(1.0 / 255.0)
+    half = np.float32(0.5)
+    zero = np.float32(0.0)
+    top = np.float32(255.0)
     out = np.empty((h, w, 3), np.uint8)
+    n_soil = np.zeros(h, np.int64)
     for y in numba.prange(h):
         gy = y * inv
         iy = min(int(gy), gh - 2) if gh > 1 else 0
         fy = min(gy - iy, np.float32(1.0)) if gh > 1 else np.float32(0.0)
         iy1 = iy + 1 if gh > 1 else 0
-        row = shade_c[iy] * (1 - fy) + shade_c[iy1] * fy
+        sy = y * inv_s
+        jy = min(int(sy), sh - 2) if sh > 1 else 0
+        fsy = min(sy - jy, np.float32(1.0)) if sh > 1 else np.float32(0.0)
+        jy1 = jy + 1 if sh > 1 else 0
+        srow = shade_c[jy] * (1 - fsy) + shade_c[jy1] * fsy
+        gline = np.empty(w, np.float32)
         for x in range(w):
-            g = row[ix0[x]] * (1 - fxs[x]) + row[ix1[x]] * fxs[x]
-            a = canopy[y, x, 3] * np.float32(1.0 / 255.0)
-            for c in range(3):
-                v = (soil[y, x, c] + (canopy[y, x, c] - np.float32(soil[y, x, c])) * a) * g * wb[c]
-                v = v + np.float32(0.5)
-                if v < 0:
-                    v = 0
-                elif v > 255:
-                    v = 255
-                out[y, x, c] = np.uint8(v)
-    return out
+            gline[x] = srow[jx0[x]] * (1 - gxs[x]) + srow[jx0[x] + j1] * gxs[x]
+        cnt = 0
+        for x in range(w):
+            ca = canopy[y, x, 3]
+            c0 = np.float32(canopy[y, x, 0])
+            c1 = np.float32(canopy[y, x, 1])
+            c2 = np.float32(canopy[y, x, 2])
+            if ca != 255:
+                cnt += 1
+                if not lazy:
+                    s0 = int(soil_img[y, x, 0])
+                    s1 = int(soil_img[y, x, 1])
+                    s2 = int(soil_img[y, x, 2])
+                else:
+                    # the soil map at this pixel, as cv2.warpAffine interpolates the coarse grid
+                    i = ix0[x]
+                    fx = fxs[x]
+                    w00 = (1 - fx) * (1 - fy)
+                    w01 = fx * (1 - fy)
+                    w10 = (1 - fx) * fy
+                    w11 = fx * fy
+                    mxv = (
+                        smx[iy, i] * w00
+                        + smx[iy, i + i1] * w01
+                        + smx[iy1, i] * w10
+                        + smx[iy1, i + i1] * w11
+                    )
+                    myv = (
+                        smy[iy, i] * w00
+                        + smy[iy, i + i1] * w01
+                        + smy[iy1, i] * w10
+                        + smy[iy1, i + i1] * w11
+                    )
+                    s0, s1, s2 = sky0, sky1, sky2
+                    if mxv > -1e4 and myv > -1e4:
+                        xi = int(round(mxv * np.float32(32.0)))
+                        yi = int(round(myv * np.float32(32.0)))
+                        tx, ty = xi >> 5, yi >> 5
+                        ax, ay = xi & 31, yi & 31
+                        if 0 <= tx < mw - 1 and 0 <= ty < mh - 1:
+                            k00 = (32 - ax) * (32 - ay)
+                            k01 = ax * (32 - ay)
+                            k10 = (32 - ax) * ay
+                            k11 = ax * ay
+                            s0 = (
+                                soil[ty, tx, 0] * k00
+                                + soil[ty, tx + 1, 0] * k01
+                                + soil[ty + 1, tx, 0] * k10
+                                + soil[ty + 1, tx + 1, 0] * k11
+                                + 512
+                            ) >> 10
+                            s1 = (
+                                soil[ty, tx, 1] * k00
+                                + soil[ty, tx + 1, 1] * k01
+                                + soil[ty + 1, tx, 1] * k10
+                                + soil[ty + 1, tx + 1, 1] * k11
+                                + 512
+                            ) >> 10
+                            s2 = (
+                                soil[ty, tx, 2] * k00
+                                + soil[ty, tx + 1, 2] * k01
+                                + soil[ty + 1, tx, 2] * k10
+                                + soil[ty + 1, tx + 1, 2] * k11
+                                + 512
+                            ) >> 10
+                        elif -1 <= tx < mw and -1 <= ty < mh:  # straddles the mosaic's edge
+                            s0 = s1 = s2 = 512
+                            for dy in range(2):
+                                for dx in range(2):
+                                    yy, xx = ty + dy, tx + dx
+                                    k = (ay if dy else 32 - ay) * (ax if dx else 32 - ax)
+                                    if 0 <= yy < mh and 0 <= xx < mw:
+                                        s0 += soil[yy, xx, 0] * k
+                                        s1 += soil[yy, xx, 1] * k
+                                        s2 += soil[yy, xx, 2] * k
+                                    else:
+                                        s0 += sky0 * k
+                                        s1 += sky1 * k
+                                        s2 += sky2 * k
+                            s0, s1, s2 = s0 >> 10, s1 >> 10, s2 >> 10
+                a = np.float32(ca) * inv255
+                f0 = np.float32(s0)
+                f1 = np.float32(s1)
+                f2 = np.float32(s2)
+                c0 = f0 + (c0 - f0) * a
+                c1 = f1 + (c1 - f1) * a
+                c2 = f2 + (c2 - f2) * a
+            g = gline[x]
+            v0 = c0 * g * wb0 + half
+            v1 = c1 * g * wb1 + half
+            v2 = c2 * g * wb2 + half
+            out[y, x, 0] = np.uint8(min(max(v0, zero), top))
+            out[y, x, 1] = np.uint8(min(max(v1, zero), top))
+            out[y, x, 2] = np.uint8(min(max(v2, zero), top))
+        n_soil[y] = cnt
+    return out, int(n_soil.sum())
 
 
 def _motion_kernel(du: float, dv: float) -> NDArray[np.float32]:
@@ -283,6 +405,9 @@ class SurveyRenderer:
         self._mosaic_key: tuple[int, int, int, int] | None = None
         self._mosaic: tuple[NDArray[np.uint8], NDArray[np.uint8], float, float] | None = None
         self.tile_m = Field.TILE_PX * self.texel
+        self._sky = np.asarray(SKY_RGB, np.float32)
+        self._no_image = np.zeros((1, 1, 3), np.uint8)
+        self._soil_lazy = True
         rng = np.random.default_rng([seed, 7])
         if self.noise_sigma > 0:
             bank = rng.normal(0.0, self.noise_sigma, (h + 64, w + 64, 3))
@@ -332,6 +457,45 @@ class SurveyRenderer:
         valid &= np.hypot(n - p["north_m"][:, None], e - p["east_m"][:, None]) < max_range
         return n, e, valid, p
 
+    def _mosaic_extent(
+        self, n_lo: float, n_hi: float, e_lo: float, e_hi: float
+    ) -> tuple[int, int, int, int]:
+        """Tile index range (ty0, ty1, tx0, tx1) of a new mosaic for a footprint."""
+        tm = self.tile_m
+        # a quarter-tile margin so small motions reuse the mosaic without generating far tiles
+        m = 0.25 * tm
+        return (
+            int(math.floor((n_lo - m) / tm)),
+            int(math.floor((n_hi + m) / tm)),
+            int(math.floor((e_lo - m) / tm)),
+            int(math.floor((e_hi + m) / tm)),
+        )
+
+    def prefetch(self, t_sim: float) -> int:
+        """Generate (into the field's tile cache) the tiles a frame at ``t_sim`` will need.
+
+        Thread-safe with :meth:`render` (``render_survey`` runs it ahead of the camera in a
+        background thread); the frames do not depend on it. Returns the tiles generated.
+        """
+        t_rows = self.row_times(t_sim)
+        lo_n = lo_e = math.inf
+        hi_n = hi_e = -math.inf
+        for plane in (self.field.canopy_plane_m, 0.0):
+            n, e, valid, _ = self.ground_maps(t_rows, plane)
+            if valid.any():
+                lo_n, hi_n = min(lo_n, float(n[valid].min())), max(hi_n, float(n[valid].max()))
+                lo_e, hi_e = min(lo_e, float(e[valid].min())), max(hi_e, float(e[valid].max()))
+        if not math.isfinite(lo_n):
+            return 0
+        key = self._mosaic_extent(lo_n, hi_n, lo_e, hi_e)
+        made = 0
+        for ty in range(key[0], key[1] + 1):
+            for tx in range(key[2], key[3] + 1):
+                if not self.field.has_tile(ty, tx, self.texel):
+                    self.field.tile(ty, tx, self.texel)
+                    made += 1
+        return made
+
     def _mosaic_for(
         self, n_lo: float, n_hi: float, e_lo: float, e_hi: float
     ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], float, float]:
@@ -346,14 +510,7 @@ class SurveyRenderer:
             k0 = self._mosaic_key
             if k0[0] <= need[0] and k0[1] >= need[1] and k0[2] <= need[2] and k0[3] >= need[3]:
                 return self._mosaic
-        # a quarter-tile margin so small motions reuse the mosaic without generating far tiles
-        m = 0.25 * tm
-        key = (
-            int(math.floor((n_lo - m) / tm)),
-            int(math.floor((n_hi + m) / tm)),
-            int(math.floor((e_lo - m) / tm)),
-            int(math.floor((e_hi + m) / tm)),
-        )
+        key = self._mosaic_extent(n_lo, n_hi, e_lo, e_hi)
         rows_c: list[NDArray[np.uint8]] = []
         rows_s: list[NDArray[np.uint8]] = []
         for ty in range(key[0], key[1] + 1):
@@ -366,6 +523,19 @@ class SurveyRenderer:
         self._mosaic = (canopy, soil, key[0] * tm, key[2] * tm)
         return self._mosaic
 
+    def _coarse_map(
+        self,
+        n: NDArray[np.float64],
+        e: NDArray[np.float64],
+        valid: NDArray[np.bool_],
+        n0: float,
+        e0: float,
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Coarse-grid texel coordinates (x east, y north) in a raster at (n0, e0); -1e5 = none."""
+        mx = np.where(valid, (e - e0) / self.texel - 0.5, -1e5).astype(np.float32)
+        my = np.where(valid, (n - n0) / self.texel - 0.5, -1e5).astype(np.float32)
+        return mx, my
+
     def _full_map(
         self,
         n: NDArray[np.float64],
@@ -374,8 +544,7 @@ class SurveyRenderer:
         n0: float,
         e0: float,
     ) -> tuple[Any, Any]:
-        mx = np.where(valid, (e - e0) / self.texel - 0.5, -1e5).astype(np.float32)
-        my = np.where(valid, (n - n0) / self.texel - 0.5, -1e5).astype(np.float32)
+        mx, my = self._coarse_map(n, e, valid, n0, e0)
         size = (self.cam.width, self.cam.height)
         flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
         # (single-channel warps: the two-channel path of warpAffine is several times slower)
@@ -494,11 +663,6 @@ class SurveyRenderer:
         canopy, soil, m_n0, m_e0 = self._mosaic_for(
             pts_n.min(), pts_n.max(), pts_e.min(), pts_e.max()
         )
-        sky = SKY_RGB
-        smx, smy = self._full_map(sn, se, svalid, m_n0, m_e0)
-        img: Any = cv2.remap(
-            soil, smx, smy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=sky
-        )
         if cvalid.any():
             cmx, cmy = self._full_map(cn, ce, cvalid, m_n0, m_e0)
             can: Any = cv2.remap(
@@ -511,6 +675,15 @@ class SurveyRenderer:
             )
         else:
             can = np.zeros((h, w, 4), np.uint8)
+        smx, smy = self._coarse_map(sn, se, svalid, m_n0, m_e0)
+        if self._soil_lazy:
+            # the canopy hides most of the soil: _compose samples it only where it shows
+            soil_img: Any = self._no_image
+        else:
+            fx, fy = self._full_map(sn, se, svalid, m_n0, m_e0)
+            soil_img = cv2.remap(
+                soil, fx, fy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=SKY_RGB
+            )
         # illumination: sun, moving cloud shadows (evaluated on the coarse ground map), white balance
         il = self.field.config.illumination
         # clouds are tens of metres across: a grid 4x coarser than the ray maps is plenty
@@ -533,13 +706,21 @@ class SurveyRenderer:
             + drift
             * np.array([math.sin(0.21 * t_video), 0.0, math.sin(0.17 * t_video + 1.3)], np.float32)
         )
-        img = _compose(
+        img: Any
+        img, n_soil = _compose(
             can,
-            img,
+            soil_img,
+            soil,
+            smx,
+            smy,
+            self.step,
+            self._sky,
             np.ascontiguousarray(shade_c, np.float32),
             4 * self.step,
             wb.astype(np.float32),
         )
+        # sampling the soil per pixel beats a full remap only where little of it shows
+        self._soil_lazy = n_soil < _LAZY_SOIL_FRAC * h * w
         # motion blur (after the smooth gain, which commutes with it to first order), then noise
         blur_px = 0.0
         if self.motion_blur:
@@ -870,14 +1051,24 @@ def render_survey(
                 utc_s=tel["utc"],
             )
         # encode in a worker thread (PyAV releases the GIL) while the next frame renders;
-        # one worker keeps the frame order, a short queue bounds memory
+        # one worker keeps the frame order, a short queue bounds memory. Field tiles are
+        # generated ahead of the camera (about a second) in another thread, so that a new row
+        # of tiles does not stall the render loop (and idle the encoder)
         pending: deque[Future[int]] = deque()
         encoder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tarspot-encode")
+        tiler = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tarspot-tiles")
+        ahead: Future[int] | None = None
+        lookahead = max(1, int(round(_PREFETCH_S * float(q_fps))))
         try:
             for k in range(n_frames):
+                if ahead is None or ahead.done():
+                    if ahead is not None:
+                        ahead.result()
+                    j = min(k + lookahead, n_frames - 1)
+                    ahead = tiler.submit(renderer.prefetch, float(t_sim[j]))
                 img, info = renderer.render(float(t_sim[k]), t_video=float(t_video[k]))
                 pending.append(encoder.submit(writer.add_frame, img, shutter_s=shutter_s))
-                while len(pending) > 2:
+                while len(pending) > _ENCODE_QUEUE:
                     pending.popleft().result()
                 frames_rows.append(_frame_row(renderer, k, t_video, t_sim, info))
                 if progress is not None:
@@ -885,6 +1076,7 @@ def render_survey(
             while pending:
                 pending.popleft().result()
         finally:
+            tiler.shutdown(wait=True, cancel_futures=True)
             encoder.shutdown(wait=True, cancel_futures=True)
     paths = tuple(writer.close())
     frames = pd.DataFrame(frames_rows)
