@@ -1,10 +1,12 @@
 """Accuracy on a survey from the simulator and renderer (the field/video issue's synthetic truth).
 
 A short, low survey (4 m AGL over part of the built-in ``small`` field, 480x270 at 4 fps, GPS
-preset: 1.4 m Gauss-Markov bias), aligned automatically (GPMF GPS + gyro), scored against
-``truth.geojson`` by ``bench/eval_truth.py``. Floors sit below the measured values (docs/analyze.md)
-with margin for seed-to-seed spread; precision floors are lower than the ray-cast test's because
-the paper's colour thresholds also fire on soil and residue the renderer draws between rows.
+preset: 1.4 m Gauss-Markov bias), aligned automatically (GPMF GPS + gyro), analysed with the
+crop's leaf plane as ``--canopy-height`` (1.28 m, what the truth says the renderer draws the
+leaves on; a user passes the height of the crop's top leaves) and scored against
+``truth.geojson`` by ``bench/eval_truth.py`` under both truth rules (a diseased plant's point in
+the cell; the cell's true dry-leaf area, see that module). The measured values and their spread
+over seeds, altitudes and controllers are in docs/analyze.md ("Accuracy").
 """
 
 from __future__ import annotations
@@ -50,7 +52,9 @@ def sim_survey(tmp_path_factory):
     summ = render_survey(res, d / "flight.mp4", resolution=(480, 270), fps=4.0, field="small",
                          truth_path=d / "truth.geojson", clock_offset_s=t0, duration_s=t1 - t0, seed=1)
     out = d / "out"
-    r = analyze(d / "flight.mp4", log, AnalyzeOptions(out_dir=str(out), thumbnails=4))
+    canopy = json.loads((d / "truth.geojson").read_text())["tarspot"]["canopy_plane_m"]
+    r = analyze(d / "flight.mp4", log, AnalyzeOptions(out_dir=str(out), thumbnails=4,
+                                                      canopy_height_m=round(canopy, 2)))
     return d, summ, r
 
 
@@ -61,8 +65,14 @@ def test_simulated_survey_accuracy_sync_and_quality(sim_survey):
     assert m["plant_recall"] >= 0.7, m
     gps_sigma = 1.27
     assert m["median_error_m"] <= 2 * gps_sigma, m
+    # the camera positions the analyzer used (log) against the true ones: the GNSS error floor
+    assert m["pose_error_m"] <= 2 * gps_sigma, m
     assert m["cells_true"] >= 3
-    assert m["cell_recall"] >= 0.8 and m["cell_precision"] >= 0.5, m
+    # point rule, the issue's floors (measured 0.8 = 4 of 5 cells, and 1.0)
+    assert m["cell_recall"] >= 0.8 and m["cell_precision"] >= 0.7, m
+    # tissue rule: cells whose true dry-leaf area reaches the class-1 limit
+    assert m["tissue_cells_true"] >= 3
+    assert m["tissue_recall"] >= 0.7 and m["tissue_precision"] >= 0.7, m
     assert m["suspect_precision"] >= 0.15, m
     # one test function, so a parallel run (pytest -n) renders the survey once, not per worker
     frames = pd.read_csv(r.out_dir / "frames.csv")
