@@ -230,45 +230,49 @@ def main(argv: list[str] | None = None) -> int:
 
     analyze(warm / "flight.mp4", warm / "flight.bin", opts(runs / "warm"))
     fig: dict[str, Any] = {"flight_s": a.duration, "long_s": a.long, "size": f"{w}x{h}",
-                           "workers": a.workers, "repeat": a.repeat}
-    t_start = time.perf_counter()
-    with open_client(workers=a.workers, dashboard=False) as (client, info):
-        fig["cluster_start_s"] = time.perf_counter() - t_start
+                           "workers": a.workers, "repeat": a.repeat, "cluster_start_s": [],
+                           "batch_warm_up_s": []}
+    peak_worker = 0.0
+    for _rep in range(a.repeat):
+        loads.append(os.getloadavg())
+        # the sequential side runs with no cluster alive (an idle LocalCluster's scheduler,
+        # nannies and workers use ~0.05-0.1 core for heartbeats and monitors)
+        wall, c, _ = cpu_timed(lambda: [analyze(short / "flight.mp4", short / "flight.bin",
+                                                opts(runs / "seq" / f"f{i}")) for i in (1, 2, 3)],
+                               _proc_cpu)
+        add("seq3", wall, c)
+        wall, c, _ = cpu_timed(lambda: analyze(long / "flight.mp4", long / "flight.bin",
+                                               opts(runs / "seq_long")), _proc_cpu)
+        add("long_analyze", wall, c)
+        t_start = time.perf_counter()
+        with open_client(workers=a.workers, dashboard=False) as (client, info):
+            fig["cluster_start_s"].append(time.perf_counter() - t_start)
 
-        def batch(man: Any, out: str, **kw: Any) -> Any:
-            res = run_batch(man, runs / out, client=client, cluster=info, overwrite=True, **kw)
-            bad = [o for o in res.flights if not o.ok]
-            if bad:
-                raise SystemExit(f"bench flight failed: {bad[0].error}")
-            return res
+            def batch(man: Any, out: str, client: Any = client, info: Any = info,
+                      **kw: Any) -> Any:
+                res = run_batch(man, runs / out, client=client, cluster=info, overwrite=True,
+                                **kw)
+                bad = [o for o in res.flights if not o.ok]
+                if bad:
+                    raise SystemExit(f"bench flight failed: {bad[0].error}")
+                return res
 
-        def cpu() -> tuple[float, float]:
-            return client_and_workers_cpu(client)
+            def cpu(client: Any = client) -> tuple[float, float]:
+                return client_and_workers_cpu(client)
 
-        # the product's own warm-up (worker plugin: imports, colour table, numba), then one task
-        # on each worker, as the sequential side's warm-up analyze
-        fig["batch_warm_up_s"] = timed(lambda: batch(mw, "warm"))[0]
-        for _rep in range(a.repeat):
-            loads.append(os.getloadavg())
-            wall, c, _ = cpu_timed(lambda: [analyze(short / "flight.mp4", short / "flight.bin",
-                                                    opts(runs / "seq" / f"f{i}"))
-                                            for i in (1, 2, 3)], _proc_cpu)
-            add("seq3", wall, c)
-            for name, kw in (("batch3", {}), ("batch3_auto", {"split_s": "auto"})):
-                wall, c, r = cpu_timed(lambda kw=kw, name=name: batch(m3, name, **kw), cpu)
+            # the product's own warm-up (its worker plugin: imports, colour table, numba), then
+            # one task on each worker, as the sequential side's warm-up analyze
+            fig["batch_warm_up_s"].append(timed(lambda: batch(mw, "warm"))[0])
+            for name, man, kw in (("batch3", m3, {}), ("batch3_auto", m3, {"split_s": "auto"}),
+                                  ("long_batch", m1, {}), ("long_split", m1, {"split_s": "auto"})):
+                wall, c, r = cpu_timed(lambda man=man, kw=kw, name=name: batch(man, name, **kw),
+                                       cpu)
                 add(name, wall, c)
                 flights_done.setdefault(name, []).append(r.flights_elapsed_s)
-            splits["batch3_auto"] = _split_label(runs / "batch3_auto")
-            wall, c, _ = cpu_timed(lambda: analyze(long / "flight.mp4", long / "flight.bin",
-                                                   opts(runs / "seq_long")), _proc_cpu)
-            add("long_analyze", wall, c)
-            for name, kw in (("long_batch", {}), ("long_split", {"split_s": "auto"})):
-                wall, c, r = cpu_timed(lambda kw=kw, name=name: batch(m1, name, **kw), cpu)
-                add(name, wall, c)
-                flights_done.setdefault(name, []).append(r.flights_elapsed_s)
-            splits["long_split"] = _split_label(runs / "long_split")
-            loads.append(os.getloadavg())
-        fig["worker_peak_rss_mb"] = cpu()[1]
+                splits[name] = _split_label(runs / name)
+            peak_worker = max(peak_worker, cpu()[1])
+        loads.append(os.getloadavg())
+    fig["worker_peak_rss_mb"] = peak_worker
     fig["analyze_peak_rss_mb"] = _proc_cpu()[1]
     pin = pinned_baseline(warm, short, long, runs) if hasattr(os, "sched_setaffinity") else None
     if not a.no_cli:
@@ -301,8 +305,8 @@ def main(argv: list[str] | None = None) -> int:
     la = [x[0] for x in loads]
     print(f"\n{a.workers} workers, 3 x {a.duration:.0f} s flights and one {a.long:.0f} s video at "
           f"{w}x{h}; {a.repeat} interleaved repetition(s), load average (1 min) "
-          f"{min(la):.2f}-{max(la):.2f} (cluster start {fig['cluster_start_s']:.1f} s, batch "
-          f"warm-up {fig['batch_warm_up_s']:.1f} s)\n")
+          f"{min(la):.2f}-{max(la):.2f} (cluster start {_median(fig['cluster_start_s']):.1f} s, "
+          f"batch warm-up {_median(fig['batch_warm_up_s']):.1f} s)\n")
     print("| run | wall s | flights done at s | CPU s | cores busy | speed-up |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
 
