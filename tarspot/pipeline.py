@@ -499,24 +499,107 @@ def _use_keyframes(video: Any, opts: AnalyzeOptions) -> bool:
     return bool(opts.every_s is not None and gop and opts.every_s >= gop)
 
 
-def _decode_worker(
-    video: Any,
-    times: np.ndarray,
-    keyframes_only: bool | None,
-    out: queue.Queue[Any],
-    stop: threading.Event,
-) -> None:
-    """Decode frames at ``times`` and put ``(frame, varlap)`` on ``out``; ``None`` ends the stream."""
-    from tarspot.color.blur import variance_of_laplacian
+class _FrameSource:
+    """The candidate frames with their sharpness (variance of the Laplacian), in time order.
 
-    try:
-        for fr in video.frames(times_s=times, keyframes_only=bool(keyframes_only)):
-            if stop.is_set():
-                break
-            out.put((fr, variance_of_laplacian(fr.image)))
-        out.put(None)
-    except BaseException as e:  # hand the error to the consumer thread
-        out.put(e)
+    ``threaded`` (``workers`` >= 2): a decode thread feeds FFmpeg (which decodes on its own
+    threads) and converts the candidates to RGB, a screen thread measures their sharpness, and
+    :meth:`get` takes the results in the caller's thread. The sharpness measure is kept out of the
+    decode thread so that FFmpeg's frame threads are never starved while it runs. The queues hold
+    at most ~64 MB of frames (2..16), so memory does not grow with the video, and the decoder can
+    run ahead while the caller segments a kept frame or finishes setting up. Otherwise frames are
+    decoded and measured on demand in the caller's thread. :meth:`close` stops the threads.
+    """
+
+    def __init__(self, video: Any, times: np.ndarray, keyframes_only: bool, *, threaded: bool,
+                 max_bytes: int = 64 << 20) -> None:
+        self._video = video
+        self._times = times
+        self._keyframes_only = bool(keyframes_only)
+        self._threaded = threaded
+        frame_bytes = max(1, int(getattr(video, "width", 0) or 1) * int(getattr(video, "height", 0) or 1) * 3)
+        self._decoded: queue.Queue[Any] = queue.Queue(maxsize=2)
+        self._ready: queue.Queue[Any] = queue.Queue(maxsize=int(np.clip(max_bytes // frame_bytes, 2, 16)))
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._inline: Any = None
+
+    def _frames(self) -> Any:
+        return self._video.frames(times_s=self._times, keyframes_only=self._keyframes_only)
+
+    def start(self) -> None:
+        if not self._threaded:
+            self._inline = self._frames()
+            return
+        for target, name in ((self._decode, "tarspot-decode"), (self._screen, "tarspot-screen")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def _put(self, q: queue.Queue[Any], item: Any) -> bool:
+        while not self._stop.is_set():
+            try:
+                q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _decode(self) -> None:
+        gen = None
+        try:
+            gen = self._frames()
+            for fr in gen:
+                if not self._put(self._decoded, fr):
+                    return
+            self._put(self._decoded, None)
+        except BaseException as e:  # handed to the consumer, raised there
+            self._put(self._decoded, e)
+        finally:
+            if gen is not None and hasattr(gen, "close"):
+                gen.close()
+
+    def _screen(self) -> None:
+        from tarspot.color.blur import variance_of_laplacian
+
+        try:
+            while not self._stop.is_set():
+                try:
+                    item = self._decoded.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                if item is None or isinstance(item, BaseException):
+                    self._put(self._ready, item)
+                    return
+                if not self._put(self._ready, (item, variance_of_laplacian(item.image))):
+                    return
+        except BaseException as e:
+            self._put(self._ready, e)
+
+    def get(self) -> tuple[Any, float] | None:
+        """The next ``(frame, varlap)``, or None at the end; re-raises a decoding error."""
+        if not self._threaded:
+            from tarspot.color.blur import variance_of_laplacian
+
+            try:
+                fr = next(self._inline)
+            except StopIteration:
+                return None
+            return fr, variance_of_laplacian(fr.image)
+        item = self._ready.get()
+        if isinstance(item, BaseException):
+            raise item
+        return item  # type: ignore[no-any-return]
+
+    def close(self) -> None:
+        self._stop.set()
+        deadline = time.monotonic() + 10.0
+        for t in self._threads:
+            t.join(timeout=max(0.0, deadline - time.monotonic()))
+        self._threads = []
+        if self._inline is not None:
+            self._inline.close()
+            self._inline = None
 
 
 # ---------------------------------------------------------------------------------- threads
@@ -640,17 +723,15 @@ def _analyze(
     warnings: list[str] = []
     sets = resolve_sets(opts.thresholds)
     map_set = _map_set_name(sets, opts.space)
-    # Load the 16 MB table and the compiled gather kernel while the log is read and aligned.
+    # Load (or, the first time, build) the 16 MB table while the log is read and aligned. The
+    # gather is numpy's: numba's parallel kernel is ~1 ms faster per 720p frame, but importing
+    # numba and loading its cached kernel costs ~0.4-0.7 s of start-up, mostly under the GIL that
+    # start-up needs too, i.e. more than the kernel saves on a survey below ~10 minutes.
     seg_box: dict[str, Any] = {}
 
     def _warm() -> None:
         try:
-            sg = LutSegmenter(sets, workers=opts.threads)
-            if opts.threads is not None:
-                with contextlib.suppress(ImportError):  # the LUT kernel imports it anyway
-                    import numba  # noqa: F401
-                thread_budget.cap_numba(restore_on_exit=False)
-            sg.bits(np.zeros((2, 2, 3), np.uint8))
+            sg = LutSegmenter(sets, workers=opts.threads, kernel="numpy")
             seg_box["seg"] = sg
         except BaseException as e:  # re-raised in the main thread
             seg_box["error"] = e
@@ -666,245 +747,214 @@ def _analyze(
     cand = _candidate_times(video, flight, alignment, camera, opts)
     if len(cand) == 0:
         raise NoOverlapError("no video frame falls inside the analyzed time range")
-    poses = frame_poses(flight, alignment, cand, ground_alt_m=opts.ground_alt_m)
-    attitude_known = flight.has("attitude") and bool(np.isfinite(poses["roll_rad"].to_numpy(float)).any())
-    if not attitude_known:
-        msg = "log has no attitude: assuming a nadir camera, heading from the track, larger uncertainty"
-        log.warning(msg)
-        warnings.append(msg)
-        poses = poses.assign(
-            yaw_rad=_heading_from_track(poses["north_m"].to_numpy(float), poses["east_m"].to_numpy(float))
-        )
-    origin = flight.origin
-    if origin is None:
-        lat0, lon0 = poses["lat_deg"].dropna(), poses["lon_deg"].dropna()
-        if lat0.empty:
-            raise MissingDataError("log has neither an EKF origin nor global positions")
-        origin = Origin(float(lat0.iloc[0]), float(lon0.iloc[0]), 0.0, "wgs84")
-        n, e, _ = geodetic_to_ned(poses["lat_deg"], poses["lon_deg"], 0.0, origin)
-        poses = poses.assign(north_m=n, east_m=e)
-        warnings.append("log has no EKF origin: local frame anchored at the first global position")
-    agl = poses["agl_m"].to_numpy(float) - opts.canopy_height_m
-    if not np.isfinite(agl).any() or np.nanmax(agl) <= 0:
-        raise MissingDataError(
-            "no height above ground for the video frames (the log has no relative altitude): "
-            "give --ground-alt (ground altitude AMSL)"
-        )
-
-    # error budget
-    gps_sigma = opts.gps_sigma_m
-    if gps_sigma is None:
-        fix = pd.to_numeric(flight.gps["fix_type"], errors="coerce") if len(flight.gps) else pd.Series([])
-        med = float(np.nanmedian(fix)) if len(fix) and np.isfinite(fix).any() else float("nan")
-        gps_sigma = D.gps_sigma_for_fix(med, 1.27)
-    res = float(getattr(alignment, "residual_s", float("nan")))
-    budget = D.ErrorBudget(
-        gps_sigma_m=gps_sigma,
-        canopy_sigma_m=max(0.3, 0.2 * opts.canopy_height_m),
-        sync_sigma_s=res if math.isfinite(res) and res > 0 else 0.05,
-    )
-    az_spec = grid_azimuth_spec(opts.grid_align)
-    azimuth = (
-        D.track_azimuth_rad(poses["north_m"].to_numpy(float), poses["east_m"].to_numpy(float))
-        if az_spec == "track"
-        else float(az_spec)
-    )
-    grid = D.GridSpec(cell_m=opts.cell_m, azimuth_rad=azimuth)
-    ctx = FrameContext(
-        camera=camera,
-        origin=origin,
-        budget=budget,
-        grid=grid,
-        set_names=tuple(s.name for s in sets),
-        map_set=map_set,
-        open_px=opts.open_px,
-        min_area_px=opts.min_area_px,
-        max_off_nadir_deg=opts.max_off_nadir_deg,
-        canopy_radius_m=opts.canopy_radius_m,
-        grid_min_area_m2=opts.grid_min_area_m2,
-    )
-    thin = opts.thin_cell_m
-    if thin is None:
-        from tarspot.geo.project import footprint
-
-        h_med = float(np.nanmedian(agl[agl > 0])) if (agl > 0).any() else 10.0
-        fp0 = footprint(camera, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, height_m=h_med)
-        ext = np.ptp(np.asarray(fp0, float), axis=0)
-        thin = 0.25 * float(np.min(ext)) if np.all(np.isfinite(ext)) else 0.0
-    warm.join()
-    if "error" in seg_box:
-        raise seg_box["error"]
-    seg = seg_box["seg"]
-    thread_budget.cap_numba()  # the frames' LUT gathers run in this thread
-
+    # The decoder starts now, so that it runs while the rest is set up (and, with a deeper queue,
+    # while a kept frame is processed); everything below closes it on the way out.
     key = fingerprint(vpath, lpath, opts)
     ckpt = Checkpoint(out_dir, key)
     records = ckpt.load() if opts.resume else []
     start_pos = max((r["pos_end"] for r in records), default=0)
-    if records:
-        log.info("resuming from checkpoint: %d candidate frames already done", start_pos)
-    ckpt.open(records)
-
-    thumbs: list[tuple[float, int, int, bytes]] = []  # min-heap of (quality, frame, blob, jpeg)
-    for r in records:
-        for item in r.get("thumbs", ()):
-            _push_thumb(thumbs, item, opts.thumbnails * 4)
-    window = max(3, int(round(opts.blur_window_s / max(np.median(np.diff(cand)) if len(cand) > 1 else 1.0, 1e-3))))
-    baseline: deque[float] = deque((r_["blur_varlap"] for r in records for r_ in r["frames"]), maxlen=window)
-
-    total = len(cand)
-    done = start_pos
-    if progress:
-        progress(done, total, "frames")
-    q: queue.Queue[Any] = queue.Queue(maxsize=4)
-    stop = threading.Event()
-    todo = cand[start_pos:]
-    keyframes = _use_keyframes(video, opts)
-    worker = threading.Thread(
-        target=_decode_worker, args=(video, todo, keyframes, q, stop), daemon=True
-    )
-    pose_by_t = poses.assign(_t=cand)
-    pose_idx = {float(t): i for i, t in enumerate(cand)}
-    bin_state: dict[str, Any] = {"key": None, "best": None, "rows": [], "pos": start_pos}
-
-    def pose_row(t: float) -> tuple[int, dict[str, Any]]:
-        i = pose_idx.get(float(t))
-        if i is None:
-            i = int(np.argmin(np.abs(cand - t)))
-        return i, {str(k): v for k, v in pose_by_t.iloc[i].to_dict().items()}
-
-    def finish_bin() -> None:
-        best = bin_state["best"]
-        rows: list[dict[str, Any]] = bin_state["rows"]
-        if best is None:
-            return
-        fr, pose, ratio, row = best
-        rec: dict[str, Any] = {"pos_end": bin_state["pos"], "frames": rows, "det": None, "cells": None,
-                               "footprint": None, "thumbs": []}
-        if row["usable"]:
-            bits = seg.bits(fr.image)
-            scores, det, cells, fp = process_frame(fr.image, bits, pose, ctx, sharpness=ratio)
-            row.update(scores)
-            row["status"] = "kept"
-            row["n_detections"] = len(det)
-            rec.update(det=det, cells=cells, footprint=fp)
-            if len(det) and opts.thumbnails:
-                qual = D.view_quality(det["area_m2"], det["off_nadir_rad"], np.full(len(det), ratio))
-                for k in np.argsort(-qual)[:3]:
-                    item = (float(qual[k]), int(det["frame_index"].iloc[k]), int(det["blob"].iloc[k]),
-                            crop_thumbnail(fr.image, det.iloc[k]))
-                    rec["thumbs"].append(item)
-                    _push_thumb(thumbs, item, opts.thumbnails * 4)
-        ckpt.append(rec)
-        records.append(rec)
-        bin_state.update(key=None, best=None, rows=[])
-
-    interrupted = True
-    if opts.workers >= 2:
-        worker.start()
-    else:  # one core: decode lazily in this thread
-        q = _InlineQueue(video, todo, keyframes)  # type: ignore[assignment]
+    source = _FrameSource(video, cand[start_pos:], _use_keyframes(video, opts), threaded=opts.workers >= 2)
+    source.start()
     try:
-        pos = start_pos
-        while True:
-            item = q.get()
-            if item is None:
-                break
-            if isinstance(item, BaseException):
-                raise item
-            fr, varlap = item
-            i, prow = pose_row(fr.t_s)
-            baseline.append(varlap)
-            base = float(np.median(baseline)) if baseline else float("nan")
-            ratio = varlap / base if base > 0 else float("nan")
-            h = float(prow.get("agl_m", float("nan"))) - opts.canopy_height_m
-            has_pose = math.isfinite(h) and h > 0 and math.isfinite(float(prow.get("north_m", float("nan"))))
-            usable = bool(has_pose and (not math.isfinite(ratio) or ratio >= opts.max_blur))
-            row = _frame_row(fr, prow, varlap, ratio, usable, has_pose, ctx.set_names)
-            pose = D.ViewPose.from_row(prow, frame_index=fr.index, canopy_height_m=opts.canopy_height_m,
-                                       attitude_known=attitude_known) if has_pose else None
-            if thin and thin > 0 and has_pose:
-                ci, cj = D.GridSpec(cell_m=thin).cell_of(np.array([pose.north_m]), np.array([pose.east_m]))  # type: ignore[union-attr]
-                bkey: Any = (int(ci[0]), int(cj[0]))
-            else:
-                bkey = ("frame", fr.index)
-            if bin_state["key"] is not None and bkey != bin_state["key"]:
-                finish_bin()
-            pos = max(pos, i + 1)
-            bin_state["pos"] = pos
-            bin_state["key"] = bkey
-            bin_state["rows"].append(row)
+        poses = frame_poses(flight, alignment, cand, ground_alt_m=opts.ground_alt_m)
+        attitude_known = flight.has("attitude") and bool(np.isfinite(poses["roll_rad"].to_numpy(float)).any())
+        if not attitude_known:
+            msg = "log has no attitude: assuming a nadir camera, heading from the track, larger uncertainty"
+            log.warning(msg)
+            warnings.append(msg)
+            poses = poses.assign(
+                yaw_rad=_heading_from_track(poses["north_m"].to_numpy(float), poses["east_m"].to_numpy(float))
+            )
+        origin = flight.origin
+        if origin is None:
+            lat0, lon0 = poses["lat_deg"].dropna(), poses["lon_deg"].dropna()
+            if lat0.empty:
+                raise MissingDataError("log has neither an EKF origin nor global positions")
+            origin = Origin(float(lat0.iloc[0]), float(lon0.iloc[0]), 0.0, "wgs84")
+            n, e, _ = geodetic_to_ned(poses["lat_deg"], poses["lon_deg"], 0.0, origin)
+            poses = poses.assign(north_m=n, east_m=e)
+            warnings.append("log has no EKF origin: local frame anchored at the first global position")
+        agl = poses["agl_m"].to_numpy(float) - opts.canopy_height_m
+        if not np.isfinite(agl).any() or np.nanmax(agl) <= 0:
+            raise MissingDataError(
+                "no height above ground for the video frames (the log has no relative altitude): "
+                "give --ground-alt (ground altitude AMSL)"
+            )
+
+        # error budget
+        gps_sigma = opts.gps_sigma_m
+        if gps_sigma is None:
+            fix = pd.to_numeric(flight.gps["fix_type"], errors="coerce") if len(flight.gps) else pd.Series([])
+            med = float(np.nanmedian(fix)) if len(fix) and np.isfinite(fix).any() else float("nan")
+            gps_sigma = D.gps_sigma_for_fix(med, 1.27)
+        res = float(getattr(alignment, "residual_s", float("nan")))
+        budget = D.ErrorBudget(
+            gps_sigma_m=gps_sigma,
+            canopy_sigma_m=max(0.3, 0.2 * opts.canopy_height_m),
+            sync_sigma_s=res if math.isfinite(res) and res > 0 else 0.05,
+        )
+        az_spec = grid_azimuth_spec(opts.grid_align)
+        azimuth = (
+            D.track_azimuth_rad(poses["north_m"].to_numpy(float), poses["east_m"].to_numpy(float))
+            if az_spec == "track"
+            else float(az_spec)
+        )
+        grid = D.GridSpec(cell_m=opts.cell_m, azimuth_rad=azimuth)
+        ctx = FrameContext(
+            camera=camera,
+            origin=origin,
+            budget=budget,
+            grid=grid,
+            set_names=tuple(s.name for s in sets),
+            map_set=map_set,
+            open_px=opts.open_px,
+            min_area_px=opts.min_area_px,
+            max_off_nadir_deg=opts.max_off_nadir_deg,
+            canopy_radius_m=opts.canopy_radius_m,
+            grid_min_area_m2=opts.grid_min_area_m2,
+        )
+        thin = opts.thin_cell_m
+        if thin is None:
+            from tarspot.geo.project import footprint
+
+            h_med = float(np.nanmedian(agl[agl > 0])) if (agl > 0).any() else 10.0
+            fp0 = footprint(camera, roll_rad=0.0, pitch_rad=0.0, yaw_rad=0.0, height_m=h_med)
+            ext = np.ptp(np.asarray(fp0, float), axis=0)
+            thin = 0.25 * float(np.min(ext)) if np.all(np.isfinite(ext)) else 0.0
+        warm.join()
+        if "error" in seg_box:
+            raise seg_box["error"]
+        seg = seg_box["seg"]
+        thread_budget.cap_numba()  # the frames' LUT gathers run in this thread
+
+        if records:
+            log.info("resuming from checkpoint: %d candidate frames already done", start_pos)
+        ckpt.open(records)
+
+        thumbs: list[tuple[float, int, int, bytes]] = []  # min-heap of (quality, frame, blob, jpeg)
+        for r in records:
+            for item in r.get("thumbs", ()):
+                _push_thumb(thumbs, item, opts.thumbnails * 4)
+        window = max(3, int(round(opts.blur_window_s / max(np.median(np.diff(cand)) if len(cand) > 1 else 1.0, 1e-3))))
+        baseline: deque[float] = deque((r_["blur_varlap"] for r in records for r_ in r["frames"]), maxlen=window)
+
+        total = len(cand)
+        done = start_pos
+        if progress:
+            progress(done, total, "frames")
+        # one dict per candidate, built once (a DataFrame row lookup per frame costs more)
+        pose_rows = [{str(k): v for k, v in r.items()} for r in poses.assign(_t=cand).to_dict("records")]
+        pose_idx = {float(t): i for i, t in enumerate(cand)}
+        bin_state: dict[str, Any] = {"key": None, "best": None, "rows": [], "pos": start_pos}
+
+        def pose_row(t: float) -> tuple[int, dict[str, Any]]:
+            i = pose_idx.get(float(t))
+            if i is None:
+                i = int(np.argmin(np.abs(cand - t)))
+            return i, dict(pose_rows[i])
+
+        def finish_bin() -> None:
             best = bin_state["best"]
-            if usable and (best is None or not best[3]["usable"] or varlap > best[3]["blur_varlap"]):
-                if best is not None and best[3]["usable"]:
-                    best[3]["status"] = "thinned"
-                bin_state["best"] = (fr, pose, ratio, row)
-            elif best is None:
-                bin_state["best"] = (fr, pose, ratio, row)
-            else:
-                row["status"] = "thinned" if usable else row["status"]
-            done = pos
-            if progress:
-                progress(done, total, "frames")
-        finish_bin()
-        interrupted = False
-    finally:
-        stop.set()
-        deadline = time.monotonic() + 10.0
-        while worker.is_alive() and time.monotonic() < deadline:
-            with contextlib.suppress(queue.Empty):
-                while True:  # unblock a worker waiting on a full queue
-                    q.get_nowait()
-            worker.join(timeout=0.05)
-        ckpt.close()
-        if interrupted:
-            log.info("interrupted: %d candidate frames checkpointed", bin_state["pos"])
+            rows: list[dict[str, Any]] = bin_state["rows"]
+            if best is None:
+                return
+            fr, pose, ratio, row = best
+            rec: dict[str, Any] = {"pos_end": bin_state["pos"], "frames": rows, "det": None, "cells": None,
+                                   "footprint": None, "thumbs": []}
+            if row["usable"]:
+                bits = seg.bits(fr.image)
+                scores, det, cells, fp = process_frame(fr.image, bits, pose, ctx, sharpness=ratio)
+                row.update(scores)
+                row["status"] = "kept"
+                row["n_detections"] = len(det)
+                rec.update(det=det, cells=cells, footprint=fp)
+                if len(det) and opts.thumbnails:
+                    qual = D.view_quality(det["area_m2"], det["off_nadir_rad"], np.full(len(det), ratio))
+                    for k in np.argsort(-qual)[:3]:
+                        item = (float(qual[k]), int(det["frame_index"].iloc[k]), int(det["blob"].iloc[k]),
+                                crop_thumbnail(fr.image, det.iloc[k]))
+                        rec["thumbs"].append(item)
+                        _push_thumb(thumbs, item, opts.thumbnails * 4)
+            ckpt.append(rec)
+            records.append(rec)
+            bin_state.update(key=None, best=None, rows=[])
 
-    failed = int(getattr(video, "decode_errors", 0))
-    result = _finish(
-        records=records,
-        thumbs=thumbs,
-        flight=flight,
-        video=video,
-        alignment=alignment,
-        reference=reference,
-        origin=origin,
-        grid=grid,
-        ctx=ctx,
-        opts=opts,
-        out_dir=out_dir,
-        vpath=vpath,
-        lpath=lpath,
-        warnings=warnings,
-        frames_failed=failed,
-        attitude_known=attitude_known,
-        elapsed_s=time.monotonic() - t_start,
-    )
-    if opts.keep_checkpoint:  # e.g. a batch segment whose per-frame records a merge reads
-        ckpt.close()
-    else:
-        ckpt.remove()
-    return result
-
-
-class _InlineQueue:
-    """Same ``get()`` protocol as the decode thread's queue, decoding on demand (workers=1)."""
-
-    def __init__(self, video: Any, times: np.ndarray, keyframes_only: bool) -> None:
-        from tarspot.color.blur import variance_of_laplacian
-
-        self._vl = variance_of_laplacian
-        self._it = iter(video.frames(times_s=times, keyframes_only=keyframes_only))
-
-    def get(self) -> Any:
+        interrupted = True
         try:
-            fr = next(self._it)
-        except StopIteration:
-            return None
-        return fr, self._vl(fr.image)
+            pos = start_pos
+            while True:
+                item = source.get()
+                if item is None:
+                    break
+                fr, varlap = item
+                i, prow = pose_row(fr.t_s)
+                baseline.append(varlap)
+                base = float(np.median(baseline)) if baseline else float("nan")
+                ratio = varlap / base if base > 0 else float("nan")
+                h = float(prow.get("agl_m", float("nan"))) - opts.canopy_height_m
+                has_pose = math.isfinite(h) and h > 0 and math.isfinite(float(prow.get("north_m", float("nan"))))
+                usable = bool(has_pose and (not math.isfinite(ratio) or ratio >= opts.max_blur))
+                row = _frame_row(fr, prow, varlap, ratio, usable, has_pose, ctx.set_names)
+                pose = D.ViewPose.from_row(prow, frame_index=fr.index, canopy_height_m=opts.canopy_height_m,
+                                           attitude_known=attitude_known) if has_pose else None
+                if thin and thin > 0 and has_pose:
+                    ci, cj = D.GridSpec(cell_m=thin).cell_of(np.array([pose.north_m]), np.array([pose.east_m]))  # type: ignore[union-attr]
+                    bkey: Any = (int(ci[0]), int(cj[0]))
+                else:
+                    bkey = ("frame", fr.index)
+                if bin_state["key"] is not None and bkey != bin_state["key"]:
+                    finish_bin()
+                pos = max(pos, i + 1)
+                bin_state["pos"] = pos
+                bin_state["key"] = bkey
+                bin_state["rows"].append(row)
+                best = bin_state["best"]
+                if usable and (best is None or not best[3]["usable"] or varlap > best[3]["blur_varlap"]):
+                    if best is not None and best[3]["usable"]:
+                        best[3]["status"] = "thinned"
+                    bin_state["best"] = (fr, pose, ratio, row)
+                elif best is None:
+                    bin_state["best"] = (fr, pose, ratio, row)
+                else:
+                    row["status"] = "thinned" if usable else row["status"]
+                done = pos
+                if progress:
+                    progress(done, total, "frames")
+            finish_bin()
+            interrupted = False
+        finally:
+            source.close()
+            ckpt.close()
+            if interrupted:
+                log.info("interrupted: %d candidate frames checkpointed", bin_state["pos"])
 
-    def get_nowait(self) -> Any:
-        raise queue.Empty
+        failed = int(getattr(video, "decode_errors", 0))
+        result = _finish(
+            records=records,
+            thumbs=thumbs,
+            flight=flight,
+            video=video,
+            alignment=alignment,
+            reference=reference,
+            origin=origin,
+            grid=grid,
+            ctx=ctx,
+            opts=opts,
+            out_dir=out_dir,
+            vpath=vpath,
+            lpath=lpath,
+            warnings=warnings,
+            frames_failed=failed,
+            attitude_known=attitude_known,
+            elapsed_s=time.monotonic() - t_start,
+        )
+        if opts.keep_checkpoint:  # e.g. a batch segment whose per-frame records a merge reads
+            ckpt.close()
+        else:
+            ckpt.remove()
+        return result
+    finally:
+        source.close()
 
 
 def _push_thumb(heap: list[Any], item: tuple[float, int, int, bytes], cap: int) -> None:

@@ -12,7 +12,7 @@ from test_detect_support import PinholeCam, pinhole_to_ground
 from tarspot import detect as D
 from tarspot import pipeline as P
 from tarspot.color import LutSegmenter, paper_sets
-from tarspot.errors import InputError
+from tarspot.errors import FormatError, InputError
 from tarspot.geo.earth import Origin
 
 
@@ -118,3 +118,80 @@ def test_out_pointing_at_a_file_is_a_user_error(tmp_path) -> None:
     )
     assert r.returncode == 2, r.stderr
     assert "is a file" in r.stderr and r.stderr.count("\n") == 1
+
+
+def _small_video(path, n=40, w=160, h=96):
+    import av
+
+    rng = np.random.default_rng(0)
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx264", rate=20)
+        s.width, s.height, s.pix_fmt = w, h, "yuv420p"
+        s.options = {"g": "8"}
+        for k in range(n):
+            img = (rng.random((h, w, 3)) * (40 + 5 * k)).astype(np.uint8)  # sharpness varies
+            fr = av.VideoFrame.from_ndarray(img, format="rgb24")
+            fr.pts = k
+            for pkt in s.encode(fr):
+                c.mux(pkt)
+        for pkt in s.encode():
+            c.mux(pkt)
+    return path
+
+
+def test_frame_source_threaded_equals_inline_and_stops_cleanly(tmp_path):
+    import threading
+
+    from tarspot.color.blur import variance_of_laplacian
+    from tarspot.video import open_video
+
+    video = open_video(_small_video(tmp_path / "v.mp4"))
+    times = np.arange(0.0, 2.0, 0.15)
+
+    def collect(threaded):
+        src = P._FrameSource(video, times, False, threaded=threaded)
+        src.start()
+        out = []
+        try:
+            while (item := src.get()) is not None:
+                out.append(item)
+        finally:
+            src.close()
+        return out
+
+    a, b = collect(True), collect(False)
+    assert len(a) == len(times) and [f.index for f, _ in a] == [f.index for f, _ in b]
+    assert all(np.array_equal(fa.image, fb.image) and va == vb for (fa, va), (fb, vb) in zip(a, b))
+    assert all(v == variance_of_laplacian(f.image) for f, v in a)
+    # stopping mid-stream (an interrupted run) ends both threads promptly
+    src = P._FrameSource(video, times, False, threaded=True, max_bytes=1)
+    src.start()
+    assert src.get() is not None
+    src.close()
+    assert not [t for t in threading.enumerate() if t.name in ("tarspot-decode", "tarspot-screen")]
+    # an error in the decode thread (here: the file vanished after opening) reaches the consumer
+    import shutil
+
+    gone = tmp_path / "gone.mp4"
+    shutil.copy(tmp_path / "v.mp4", gone)
+    bad = P._FrameSource(open_video(gone), times, False, threaded=True)
+    gone.unlink()
+    bad.start()
+    try:
+        with pytest.raises(FormatError) as e:
+            while bad.get() is not None:
+                pass
+        assert "gone.mp4" in str(e.value)
+    finally:
+        bad.close()
+
+
+def test_numpy_gather_equals_numba_gather():
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (120, 200, 3), dtype=np.uint8)
+    a = LutSegmenter(paper_sets(), kernel="numpy")
+    b = LutSegmenter(paper_sets(), kernel="numba")
+    assert np.array_equal(a.bits(img), b.bits(img))
+    assert all(np.array_equal(a.masks(img)[n], b.masks(img)[n]) for n in a.names)
+    with pytest.raises(ValueError):
+        LutSegmenter(paper_sets(), kernel="gpu")

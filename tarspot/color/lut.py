@@ -288,11 +288,20 @@ def _get_numba_kernel():  # type: ignore[no-untyped-def]
     return _numba_kernel
 
 
-def lookup(image: NDArray[np.uint8], lut: NDArray[np.uint8]) -> NDArray[np.uint8]:
-    """``lut[r | g << 8 | b << 16]`` for every pixel of an (H, W, 3) uint8 RGB image."""
+def lookup(
+    image: NDArray[np.uint8], lut: NDArray[np.uint8], *, kernel: str = "auto"
+) -> NDArray[np.uint8]:
+    """``lut[r | g << 8 | b << 16]`` for every pixel of an (H, W, 3) uint8 RGB image.
+
+    ``kernel``: ``"numba"`` (parallel gather, ~3x faster per frame but numba's import and cache
+    load cost ~0.4 s once per process), ``"numpy"`` (never imports numba), ``"auto"`` = numba when
+    available. Both give the same table entries.
+    """
     global _numba_failed
     img = _check_image(image)
-    kern = _get_numba_kernel()
+    if kernel not in ("auto", "numba", "numpy"):
+        raise ValueError(f"kernel must be auto, numba or numpy, got {kernel!r}")
+    kern = None if kernel == "numpy" else _get_numba_kernel()
     if kern is not None:
         out = np.empty(img.shape[:2], dtype=np.uint8)
         try:
@@ -304,11 +313,13 @@ def lookup(image: NDArray[np.uint8], lut: NDArray[np.uint8]) -> NDArray[np.uint8
     return _lookup_numpy(img, lut)
 
 
-def lookup_masks(image: NDArray[np.uint8], lut: NDArray[np.uint8], n: int) -> NDArray[np.bool_]:
+def lookup_masks(
+    image: NDArray[np.uint8], lut: NDArray[np.uint8], n: int, *, kernel: str = "auto"
+) -> NDArray[np.bool_]:
     """Bits 0..n-1 of ``lut[key]`` per pixel as an (n, H, W) bool array, in one pass."""
     global _numba_failed
     img = _check_image(image)
-    if _get_numba_kernel() is not None and _numba_split is not None:
+    if kernel != "numpy" and _get_numba_kernel() is not None and _numba_split is not None:
         out = np.empty((n, *img.shape[:2]), dtype=np.bool_)
         try:
             _numba_split(img, lut, out.view(np.uint8))
@@ -337,6 +348,9 @@ class LutSegmenter:
         Reports the table build (only when it is not cached).
     workers
         Threads for building the table when it is not cached (default: up to 2).
+    kernel
+        Gather used by :meth:`bits` and :meth:`masks` (see :func:`lookup`): ``"numpy"`` for a few frames per
+        process (no numba import), ``"auto"``/``"numba"`` for many.
     """
 
     def __init__(
@@ -347,7 +361,11 @@ class LutSegmenter:
         use_cache: bool = True,
         progress: ProgressFn | None = None,
         workers: int | None = None,
+        kernel: str = "auto",
     ) -> None:
+        if kernel not in ("auto", "numba", "numpy"):
+            raise ValueError(f"kernel must be auto, numba or numpy, got {kernel!r}")
+        self.kernel = kernel
         if isinstance(sets, ThresholdSet):
             resolved: tuple[ThresholdSet, ...] = (sets,)
         elif isinstance(sets, (list, tuple)) and all(isinstance(s, ThresholdSet) for s in sets):
@@ -376,11 +394,11 @@ class LutSegmenter:
 
     def bits(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
         """(H, W) uint8 with bit i set where pixel is in set i (order of :attr:`names`)."""
-        return lookup(image, self.lut)
+        return lookup(image, self.lut, kernel=getattr(self, "kernel", "auto"))
 
     def masks(self, image: NDArray[np.uint8]) -> dict[str, NDArray[np.bool_]]:
         """``{name: (H, W) bool}`` for every set (views into one (n, H, W) array)."""
-        planes = lookup_masks(image, self.lut, len(self.names))
+        planes = lookup_masks(image, self.lut, len(self.names), kernel=getattr(self, "kernel", "auto"))
         return {n: planes[i] for i, n in enumerate(self.names)}
 
     def split(self, bits: NDArray[np.uint8]) -> dict[str, NDArray[np.bool_]]:
