@@ -5,6 +5,8 @@ Usage::
     python bench/bench_analyze.py                       # 1-min and 3-min 720p videos, made here
     python bench/bench_analyze.py --long-minutes 10     # the issue's 1 vs 10 minute comparison
     python bench/bench_analyze.py --video V.mp4 --log L.bin --time-offset 0
+    git worktree add /tmp/old <commit>                  # then, old and new side by side:
+    python bench/bench_analyze.py --workdir /tmp/bench --compare /tmp/old
 
 Measures, on the same video, one run each (wall clock, 2-core machine shared by others, so run it
 when the machine is quiet):
@@ -12,7 +14,10 @@ when the machine is quiet):
 * ``decode``: PyAV decoding every frame to RGB (``frame.to_ndarray(format="rgb24")``), nothing else;
 * ``analyze``: ``tarspot analyze`` with default sampling, all outputs including the report;
 * ``analyze-kf``: ``--every 1 --keyframes-only`` (only keyframes are decoded);
-* peak RSS of each analyze run (a fresh subprocess), for the short and the long video.
+* peak RSS of each analyze run (a fresh subprocess), for the short and the long video;
+* with ``--compare TREE``: the same two analyze runs with ``PYTHONPATH=TREE`` (another checkout,
+  e.g. a ``git worktree`` of an older commit), interleaved with the current tree's runs so both
+  see the same machine load. ``--repeat N`` repeats every measurement and reports the median.
 
 Without ``--video`` it makes survey videos itself: tarspot's synthetic lawnmower log
 (``tarspot.logs.synth.demo_flight``) written as DataFlash, and a maize-like ground texture with
@@ -113,8 +118,12 @@ def decode_all(video: Path) -> tuple[float, int]:
     return time.perf_counter() - t0, n
 
 
-def run_analyze(video: Path, log: Path, out: Path, offset: float, *extra: str) -> tuple[float, float, dict]:
-    """Wall time, peak RSS (MB) and summary of one analyze run in a fresh subprocess."""
+def run_analyze(video: Path, log: Path, out: Path, offset: float, *extra: str,
+                tree: Path | None = None) -> tuple[float, float, dict]:
+    """Wall time, peak RSS (MB) and summary of one analyze run in a fresh subprocess.
+
+    ``tree``: run the tarspot found in that folder (``PYTHONPATH``) instead of the installed one.
+    """
     # VmHWM (peak RSS of this process image) rather than ru_maxrss, which on Linux keeps the
     # pre-exec peak of the forking parent (the bench holds a large ground texture).
     code = (
@@ -126,7 +135,10 @@ def run_analyze(video: Path, log: Path, out: Path, offset: float, *extra: str) -
     )
     cmd = [sys.executable, "-c", code, "-q", "analyze", str(video), str(log), "--out", str(out), "--overwrite",
            "--no-resume", "--time-offset", str(offset), "--sync", "manual", "--json", *extra]
-    p = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    p = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     stats = json.loads(p.stderr.strip().splitlines()[-1])
     if stats["code"] not in (0, None):
         raise SystemExit(f"analyze failed: {p.stderr[-2000:]}")
@@ -141,6 +153,10 @@ def main() -> None:
     ap.add_argument("--minutes", type=float, default=1.0)
     ap.add_argument("--long-minutes", type=float, default=3.0)
     ap.add_argument("--workdir", type=Path, default=None)
+    ap.add_argument("--compare", type=Path, default=None, metavar="TREE",
+                    help="also run the tarspot checkout in TREE (PYTHONPATH), interleaved")
+    ap.add_argument("--repeat", type=int, default=1, help="median of N runs of every measurement")
+    ap.add_argument("--no-kf", action="store_true", help="skip the keyframe-only runs")
     a = ap.parse_args()
     work = a.workdir or Path(tempfile.mkdtemp(prefix="tarspot-bench-"))
     rows = []
@@ -153,16 +169,43 @@ def main() -> None:
             v, lg, off = make_survey(work / f"{m:g}min", m)
             print(f"made {m:g}-min survey in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
             cases.append((f"{m:g} min", v, lg, off))
+    trees: list[tuple[str, Path | None]] = [("", None)]
+    if a.compare is not None:
+        trees.append(("old_", a.compare))
+    kf = ("--every", "1", "--keyframes-only")
     for name, v, lg, off in cases:
-        dec, n = decode_all(v)
-        wall, rss, summ = run_analyze(v, lg, work / "out", off)
-        wall_kf, rss_kf, _ = run_analyze(v, lg, work / "out-kf", off, "--every", "1", "--keyframes-only")
-        rows.append({"video": name, "frames": n, "decode_s": round(dec, 2), "analyze_s": round(wall, 2),
-                     "ratio": round(wall / dec, 2), "analyze_kf_s": round(wall_kf, 2),
-                     "ratio_kf": round(wall_kf / dec, 2), "peak_rss_mb": round(rss, 0),
-                     "peak_rss_kf_mb": round(rss_kf, 0), "frames_kept": summ["frames_kept"],
-                     "suspects": summ["suspects"], "cpus": os.cpu_count(),
-                     "load_1min": round(os.getloadavg()[0], 2)})
+        load0 = os.getloadavg()[0]
+        meas: dict[str, list[float]] = {}
+        summ: dict = {}
+        for _ in range(max(1, a.repeat)):
+            dec, n = decode_all(v)
+            meas.setdefault("decode_s", []).append(dec)
+            for prefix, tree in trees:
+                wall, rss, sm = run_analyze(v, lg, work / f"{prefix}out", off, tree=tree)
+                meas.setdefault(f"{prefix}analyze_s", []).append(wall)
+                meas.setdefault(f"{prefix}peak_rss_mb", []).append(rss)
+                if tree is None:
+                    summ = sm
+                if not a.no_kf:
+                    wall_kf, rss_kf, _ = run_analyze(v, lg, work / f"{prefix}out-kf", off, *kf, tree=tree)
+                    meas.setdefault(f"{prefix}analyze_kf_s", []).append(wall_kf)
+                    meas.setdefault(f"{prefix}peak_rss_kf_mb", []).append(rss_kf)
+        med = {k: float(np.median(x)) for k, x in meas.items()}
+        dec = med["decode_s"]
+        row: dict = {"video": name, "frames": n, "decode_s": round(dec, 2)}
+        for prefix, _t in trees:
+            row[f"{prefix}analyze_s"] = round(med[f"{prefix}analyze_s"], 2)
+            row[f"{prefix}ratio"] = round(med[f"{prefix}analyze_s"] / dec, 2)
+            if not a.no_kf:
+                row[f"{prefix}analyze_kf_s"] = round(med[f"{prefix}analyze_kf_s"], 2)
+                row[f"{prefix}ratio_kf"] = round(med[f"{prefix}analyze_kf_s"] / dec, 2)
+            row[f"{prefix}peak_rss_mb"] = round(med[f"{prefix}peak_rss_mb"], 0)
+            if not a.no_kf:
+                row[f"{prefix}peak_rss_kf_mb"] = round(med[f"{prefix}peak_rss_kf_mb"], 0)
+        row.update(frames_kept=summ.get("frames_kept"), suspects=summ.get("suspects"), repeat=max(1, a.repeat),
+                   cpus=os.cpu_count(), load_1min_before=round(load0, 2),
+                   load_1min_after=round(os.getloadavg()[0], 2))
+        rows.append(row)
         print(json.dumps(rows[-1]), file=sys.stderr)
     print(json.dumps(rows, indent=2))
 
