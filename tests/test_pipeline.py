@@ -195,3 +195,27 @@ def test_numpy_gather_equals_numba_gather():
     assert all(np.array_equal(a.masks(img)[n], b.masks(img)[n]) for n in a.names)
     with pytest.raises(ValueError):
         LutSegmenter(paper_sets(), kernel="gpu")
+
+
+def test_numba_cache_falls_back_to_the_user_cache_on_a_read_only_install(tmp_path):
+    """With tarspot's folder not writable, numba's kernel cache goes to <user cache>/tarspot/numba."""
+    import os
+    import subprocess
+    import sys
+
+    from tarspot.color.lut import default_cache_dir
+
+    code = (
+        "import numpy as np, tarspot.color.lut as L\n"
+        "L._package_writable = lambda: False  # what os.access reports on a read-only install\n"
+        f"seg = L.LutSegmenter(None, kernel='numba', cache_dir={str(default_cache_dir())!r})\n"
+        "seg.bits(np.zeros((4, 4, 3), np.uint8))\n"
+        "import numba, os; print(os.environ['NUMBA_CACHE_DIR'], numba.config.CACHE_DIR)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "TARSPOT_CACHE_DIR")}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    want = tmp_path / "tarspot" / "numba"
+    assert r.stdout.split() == [str(want), str(want)]
+    assert list(want.rglob("*.nbi")) and list(want.rglob("*.nbc"))

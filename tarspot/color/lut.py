@@ -13,6 +13,7 @@ import hashlib
 import json
 import logging
 import os
+import sys
 import tempfile
 import threading
 import time
@@ -68,6 +69,34 @@ def default_cache_dir() -> Path:
     if xdg:
         return Path(xdg) / "tarspot"
     return Path.home() / ".cache" / "tarspot"
+
+
+def _package_writable() -> bool:
+    """Can numba write its cache next to tarspot's modules (``__pycache__``)?"""
+    here = Path(__file__).resolve().parent
+    cache = here / "__pycache__"
+    return os.access(cache if cache.is_dir() else here, os.W_OK)
+
+
+def ensure_numba_cache_dir() -> Path | None:
+    """Send numba's on-disk cache to ``<user cache>/numba`` when tarspot is installed read-only.
+
+    numba writes compiled kernels next to the module that defines them; on a read-only install
+    (system site-packages, a container image) that fails. ``NUMBA_CACHE_DIR`` is read when numba
+    is first imported, so call this before importing it. A value the user set is kept, and nothing
+    changes while the package folder is writable. Returns the folder set, else None.
+    """
+    if os.environ.get("NUMBA_CACHE_DIR") or "numba" in sys.modules or _package_writable():
+        return None
+    target = default_cache_dir() / "numba"
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        log.info("no writable numba cache folder (%s: %s); kernels compile at each start", target, e)
+        return None
+    os.environ["NUMBA_CACHE_DIR"] = str(target)
+    log.debug("tarspot is installed read-only: numba cache in %s", target)
+    return target
 
 
 def lut_key(sets: Sequence[ThresholdSet]) -> str:
@@ -249,6 +278,7 @@ def _get_numba_kernel():  # type: ignore[no-untyped-def]
     if _numba_kernel is not None or _numba_failed:
         return _numba_kernel
     try:
+        ensure_numba_cache_dir()
         from numba import njit, prange
 
         def kernel(img, lut, out):  # type: ignore[no-untyped-def]
