@@ -264,6 +264,22 @@ def test_open_client_attaches_to_a_scheduler(client: Any) -> None:
             pass
 
 
+def _worker_config() -> tuple[Any, Any]:
+    import dask.config
+
+    return (dask.config.get("distributed.worker.profile.enabled"),
+            dask.config.get("distributed.admin.tick.interval"))
+
+
+def test_local_cluster_is_tuned_for_long_tasks() -> None:
+    # no dashboard: no 10 ms task-thread sampling for it; event loops checked once a second
+    from tarspot.batch.cluster import open_client
+
+    with open_client(workers=1, dashboard=False) as (c, info):
+        assert info.local and info.n_workers == 1 and info.n_threads == 1
+        assert set(c.run(_worker_config).values()) == {(False, "1s")}
+
+
 def test_single_flight_paths_do_not_import_dask() -> None:
     code = (
         "import sys\nimport tarspot.pipeline, tarspot.cli.analyze\n"

@@ -94,6 +94,22 @@ def _dashboard_url(client: Any, *, local: bool) -> str | None:
         return None
 
 
+def local_cluster_config(*, dashboard: bool) -> dict[str, Any]:
+    """Dask settings for the LocalCluster tarspot starts: its tasks take seconds to minutes.
+
+    Every scheduler, nanny and worker checks its event loop every 20 ms by default and a worker
+    samples its task threads every 10 ms for the dashboard's profile page; with two workers that
+    costs an idle cluster ~0.09 core (measured: 0.035 with the settings below), taken from the
+    analyses. A health check per second is plenty here; the profiler and a 2 Hz system monitor
+    only feed a dashboard, so they are kept only when one is served and bokeh can draw it.
+    """
+    cfg: dict[str, Any] = {"distributed.admin.tick.interval": "1s"}
+    if not (dashboard and importlib.util.find_spec("bokeh") is not None):
+        cfg["distributed.worker.profile.enabled"] = False
+        cfg["distributed.admin.system-monitor.interval"] = "5s"
+    return cfg
+
+
 @contextlib.contextmanager
 def open_client(
     *,
@@ -155,19 +171,23 @@ def open_client(
     n = default_workers() if workers is None else int(workers)
     if n < 1:
         raise InputError(f"--workers must be at least 1, got {n}")
-    cluster = LocalCluster(
-        n_workers=n,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        # Always a free port: several batches (or test processes) on one machine must not
-        # collide. ``None`` does not disable the scheduler's HTTP server in current distributed
-        # (it still binds :8787 and warns when that is taken); without --dashboard we just don't
-        # advertise it.
-        dashboard_address=":0",
-        memory_limit=memory_limit,
-        scheduler_port=0,
-    )
+    import dask.config
+
+    with dask.config.set(local_cluster_config(dashboard=dashboard)):
+        # the nannies keep this config for the workers they (re)start
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            # Always a free port: several batches (or test processes) on one machine must not
+            # collide. ``None`` does not disable the scheduler's HTTP server in current
+            # distributed (it still binds :8787 and warns when that is taken); without
+            # --dashboard we just don't advertise it.
+            dashboard_address=":0",
+            memory_limit=memory_limit,
+            scheduler_port=0,
+        )
     try:
         client = Client(cluster, set_as_default=False)
         try:
