@@ -381,6 +381,51 @@ def process_frame(
     return scores, det, cells, fp
 
 
+class RayCache:
+    """``geo.project.pixels_to_ground`` that keeps the camera rays of pixel sets seen before.
+
+    The severity grid's block corners and the footprint outline are the same pixels in every
+    frame, and inverting the lens for them (an iterative undistortion) is the costly part of
+    projecting them; only the rotation and the plane change per frame. The same ray, rotation and
+    plane code runs as in ``pixels_to_ground``, so results are identical. Picklable (the cache is
+    dropped). Use as ``FrameContext.project``.
+    """
+
+    def __init__(self, max_entries: int = 8, *, min_points: int = 32) -> None:
+        self.max_entries = max_entries
+        self.min_points = min_points
+        self._rays: dict[tuple[int, int, bytes], tuple[Any, np.ndarray]] = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"max_entries": self.max_entries, "min_points": self.min_points, "_rays": {}}
+
+    def rays(self, cam: Any, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``cam.pixels_to_rays(u, v)``, from the cache when these pixels were asked for before."""
+        key = (id(cam), u.size, hashlib.blake2b(u.tobytes() + v.tobytes(), digest_size=16).digest())
+        hit = self._rays.get(key)
+        if hit is None or hit[0] is not cam:
+            rays = np.asarray(cam.pixels_to_rays(u, v))
+            rays.setflags(write=False)
+            if len(self._rays) >= self.max_entries:
+                self._rays.pop(next(iter(self._rays)))
+            hit = self._rays[key] = (cam, rays)
+        return hit[1]
+
+    def __call__(
+        self, cam: Any, u: Any, v: Any, *, roll_rad: float, pitch_rad: float, yaw_rad: float,
+        height_m: float, max_range_m: float | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from tarspot.geo.project import R_nc, intersect_plane, pixels_to_ground
+
+        uu = np.asarray(u, dtype=np.float64).ravel()
+        vv = np.asarray(v, dtype=np.float64).ravel()
+        if uu.size < self.min_points or uu.shape != vv.shape:  # per-blob points: never repeated
+            return pixels_to_ground(cam, u, v, roll_rad=roll_rad, pitch_rad=pitch_rad, yaw_rad=yaw_rad,
+                                    height_m=height_m, max_range_m=max_range_m)
+        d = self.rays(cam, uu, vv) @ R_nc(cam, roll_rad, pitch_rad, yaw_rad).T
+        return intersect_plane(d, height_m, max_range_m=max_range_m)
+
+
 def crop_thumbnail(image: np.ndarray, det_row: Any, *, size: int = 128) -> bytes:
     """JPEG bytes of a square crop around a detection (box plus margin), ``size`` px."""
     import cv2
@@ -812,6 +857,7 @@ def _analyze(
             max_off_nadir_deg=opts.max_off_nadir_deg,
             canopy_radius_m=opts.canopy_radius_m,
             grid_min_area_m2=opts.grid_min_area_m2,
+            project=RayCache(),
         )
         thin = opts.thin_cell_m
         if thin is None:

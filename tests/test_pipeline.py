@@ -219,3 +219,25 @@ def test_numba_cache_falls_back_to_the_user_cache_on_a_read_only_install(tmp_pat
     want = tmp_path / "tarspot" / "numba"
     assert r.stdout.split() == [str(want), str(want)]
     assert list(want.rglob("*.nbi")) and list(want.rglob("*.nbc"))
+
+
+def test_ray_cache_projects_exactly_like_pixels_to_ground():
+    from tarspot.geo.camera import Camera
+    from tarspot.geo.project import pixels_to_ground
+
+    rc = P.RayCache(max_entries=2)
+    rng = np.random.default_rng(5)
+    for lens in ("hero8-linear", "hero8-wide"):
+        cam = Camera.load(lens, width=1280, height=720)
+        uu, vv = np.meshgrid(np.arange(0, 1281, 16.0), np.arange(0, 721, 16.0))
+        for _ in range(3):  # the second and third use the cached rays
+            att = dict(roll_rad=rng.normal(0, 0.2), pitch_rad=rng.normal(0, 0.2), yaw_rad=rng.uniform(-3, 3),
+                       height_m=rng.uniform(3, 30))
+            for u, v, mr in ((uu.ravel(), vv.ravel(), None), (uu.ravel(), vv.ravel(), 25.0),
+                             (np.array([5.0, 600.2]), np.array([7.0, 300.9]), None)):
+                got = rc(cam, u, v, max_range_m=mr, **att)
+                want = pixels_to_ground(cam, u, v, max_range_m=mr, **att)
+                for g, w in zip(got, want):
+                    assert g.shape == w.shape and np.array_equal(g, w, equal_nan=g.dtype.kind == "f")
+    assert len(rc._rays) <= 2
+    assert pickle.loads(pickle.dumps(rc))._rays == {}
