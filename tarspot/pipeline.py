@@ -1126,9 +1126,7 @@ def _finish(
     rings = []
     if len(grid_df):
         corners = grid.corners(grid_df["cell_i"].to_numpy(), grid_df["cell_j"].to_numpy())
-        for c in corners:
-            lat, lon, _ = _to_ll(c[:, 0], c[:, 1], origin)
-            rings.append(np.column_stack([lon, lat]))
+        rings = _rings_ll([np.asarray(c, float) for c in corners], origin)
     gprops = grid_df.drop(columns=["lat_deg", "lon_deg"]).assign(
         cell_m=grid.cell_m, azimuth_deg=math.degrees(grid.azimuth_rad),
         centre_lat_deg=grid_df["lat_deg"], centre_lon_deg=grid_df["lon_deg"],
@@ -1148,11 +1146,9 @@ def _finish(
                         properties={"source": str(lpath.name), "duration_s": fq.duration_s,
                                     "distance_m": fq.distance_m})
     )
-    fp_rings, fp_props = [], []
-    for rows, fp in footprints:
+    fp_rings, fp_props = _rings_ll([np.asarray(fp, float) for _, fp in footprints], origin), []
+    for rows, _fp in footprints:
         kept = next((r for r in rows if r.get("status") == "kept"), rows[-1])
-        lat, lon, _ = _to_ll(fp[:, 0], fp[:, 1], origin)
-        fp_rings.append(np.column_stack([lon, lat]))
         fp_props.append({"frame_index": kept["frame_index"], "t_video_s": kept["t_video_s"],
                          "blur_ratio": kept["blur_ratio"], "n_detections": kept["n_detections"],
                          f"score_{ctx.map_set}": kept.get(f"score_{ctx.map_set}")})
@@ -1200,6 +1196,16 @@ def _finish(
         )
     return AnalyzeResult(out_dir=out_dir, files=tuple(files), summary=summary, suspects=suspects,
                          grid=grid_df, quality=fq)
+
+
+def _rings_ll(rings_ne: Sequence[np.ndarray], origin: Origin) -> list[np.ndarray]:
+    """(K, 2) ``north_m, east_m`` rings -> (K, 2) ``lon, lat`` rings, in one conversion."""
+    if not rings_ne:
+        return []
+    allp = np.concatenate(rings_ne, axis=0)
+    lat, lon, _ = _to_ll(allp[:, 0], allp[:, 1], origin)
+    ll = np.column_stack([lon, lat])
+    return np.split(ll, np.cumsum([len(r) for r in rings_ne])[:-1])
 
 
 def _to_ll(n: np.ndarray, e: np.ndarray, origin: Origin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

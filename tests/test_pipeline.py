@@ -241,3 +241,33 @@ def test_ray_cache_projects_exactly_like_pixels_to_ground():
                     assert g.shape == w.shape and np.array_equal(g, w, equal_nan=g.dtype.kind == "f")
     assert len(rc._rays) <= 2
     assert pickle.loads(pickle.dumps(rc))._rays == {}
+
+
+def test_report_decimation_keeps_each_buckets_first_min_and_max():
+    from tarspot.report.plots import decimate_minmax
+
+    def by_loop(y, n_buckets):  # the definition, bucket by bucket
+        idx = np.linspace(0, len(y), n_buckets + 1).astype(int)
+        keep = []
+        for a, b in zip(idx[:-1], idx[1:]):
+            seg = y[a:b]
+            if seg.size and np.isfinite(seg).any():
+                keep += sorted({a + int(np.nanargmin(seg)), a + int(np.nanargmax(seg))})
+        return np.array(keep, dtype=np.int64)
+
+    rng = np.random.default_rng(0)
+    for trial in range(60):
+        n = int(rng.integers(2001, 12000))
+        y = rng.normal(size=n)
+        if trial % 4 == 0:
+            y = np.round(y, 1)  # ties: the first occurrence wins
+        if trial % 5 == 0:
+            y[rng.random(n) < 0.3] = np.nan
+        if trial % 7 == 0:
+            y[rng.integers(0, n, 5)] = np.inf
+            y[rng.integers(0, n, 5)] = -np.inf
+        if trial % 11 == 0:
+            y[100:3000] = np.nan  # buckets with nothing finite
+        if trial % 13 == 0:
+            y[:] = 1.0
+        assert np.array_equal(decimate_minmax(y, 1000), by_loop(y, 1000)), trial

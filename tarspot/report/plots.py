@@ -53,6 +53,32 @@ def _polyline(xs: np.ndarray, ys: np.ndarray) -> list[str]:
     return parts
 
 
+def decimate_minmax(y: np.ndarray, n_buckets: int) -> np.ndarray:
+    """Indices that keep the first minimum and maximum of ``y`` in each of ``n_buckets`` buckets.
+
+    Buckets split ``range(len(y))`` at ``linspace(0, len(y), n_buckets + 1)``; NaNs are ignored
+    and a bucket without a finite value contributes nothing. Indices ascend (one per bucket when
+    its minimum and maximum are the same sample). Vectorised: one sort instead of a loop.
+    """
+    y = np.asarray(y, float)
+    n = len(y)
+    idx = np.linspace(0, n, n_buckets + 1).astype(int)
+    sizes = np.diff(idx)
+    if n == 0 or not (sizes > 0).any():
+        return np.zeros(0, dtype=np.int64)
+    bucket = np.repeat(np.arange(len(sizes)), sizes)
+    order = np.arange(n)
+    first = np.r_[True, bucket[1:] != bucket[:-1]]  # in bucket order, which the sorts keep
+    # NaN sorts last, ties by position: the first element per bucket is nanargmin / nanargmax
+    i_min = np.lexsort((order, y, bucket))[first]
+    i_max = np.lexsort((order, -y, bucket))[first]
+    finite = np.add.reduceat(np.isfinite(y).astype(np.int64), idx[:-1][sizes > 0]) > 0
+    lo, hi = np.minimum(i_min, i_max)[finite], np.maximum(i_min, i_max)[finite]
+    pairs = np.stack([lo, hi], axis=1)
+    single = np.stack([np.ones(len(lo), bool), hi != lo], axis=1)
+    return pairs[single]
+
+
 @dataclass(frozen=True)
 class Series:
     x: np.ndarray
@@ -119,12 +145,7 @@ def line_chart(
     for k, (s, x, y) in enumerate(zip(series, xs_all, ys_all)):
         col = s.colour or PALETTE[k % len(PALETTE)]
         if len(x) > max_points:
-            idx = np.linspace(0, len(x), max_points // 2 + 1).astype(int)
-            keep = []
-            for a, b in zip(idx[:-1], idx[1:]):
-                seg = y[a:b]
-                if seg.size and np.isfinite(seg).any():
-                    keep += sorted({a + int(np.nanargmin(seg)), a + int(np.nanargmax(seg))})
+            keep = decimate_minmax(y, max_points // 2)
             x, y = x[keep], y[keep]
         if s.points:
             for px, py in zip(sx(x), sy(y)):
