@@ -19,8 +19,10 @@ with the ground instead (the analyzer's default, which over this crop at 4-6 m A
 every offset from the nadir point by 1.3-1.5x).
 
 With ``--workdir`` the simulated log, the rendered video and the truth of each case are kept
-there (``<controller>-alt<A>-seed<S>/``, with ``case.json`` holding the render summary) and
-reused by later runs, so comparing analyzer options costs only the analysis (≈5 s per case).
+there (``<controller>-alt<A>-seed<S>/``, with ``case.json`` holding the render summary and
+``sim_truth.csv.gz`` the simulator's true state) and reused by later runs, so comparing analyzer
+options costs only the analysis (≈5 s per case); ``bench/diag_sim.py CASE_DIR`` explains a case's
+false and missed cells pixel by pixel.
 """
 
 from __future__ import annotations
@@ -75,6 +77,7 @@ def make_case(work: Path, *, seed: int, alt: float, controller: str, preset: str
     at_alt = t.t_s[-t.down_m > alt - 0.3]
     t0, t1 = float(at_alt.iloc[0]), float(at_alt.iloc[-1])
     write_flight(r.to_flight(autopilot="ardupilot"), d / "flight.bin")
+    r.truth.to_csv(d / "sim_truth.csv.gz", index=False)  # for bench/diag_sim.py
     summ = render_survey(r, d / "flight.mp4", resolution=res, fps=fps, field="small",
                          truth_path=d / "truth.geojson", clock_offset_s=t0, duration_s=t1 - t0, seed=seed)
     meta = {"diverged": False, "blur_px_true": summ.blur_px_mean, "n_diseased_seen": summ.n_diseased_seen,
