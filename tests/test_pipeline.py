@@ -271,3 +271,20 @@ def test_report_decimation_keeps_each_buckets_first_min_and_max():
         if trial % 13 == 0:
             y[:] = 1.0
         assert np.array_equal(decimate_minmax(y, 1000), by_loop(y, 1000)), trial
+
+
+def test_blobs_at_least_equals_postprocess():
+    from tarspot.color import postprocess
+
+    rng = np.random.default_rng(2)
+    for trial in range(12):
+        h, w = int(rng.integers(20, 400)), int(rng.integers(20, 700))
+        m = rng.random((h, w)) < rng.uniform(0.01, 0.6)
+        for min_px in (0, 1, 2, 5, 17, 400):
+            want = postprocess(m, open_px=0, min_area_px=min_px)
+            got = P.blobs_at_least(m, min_px)
+            assert got.dtype == bool and np.array_equal(got, want), (trial, min_px)
+    many = np.zeros((720, 1280), bool)
+    many[::2, ::2] = True  # 230,400 one-pixel blobs: more than 16-bit labels hold
+    assert np.array_equal(P.blobs_at_least(many, 2), postprocess(many, open_px=0, min_area_px=2))
+    assert P.blobs_at_least(many, 1).sum() == many.sum()
