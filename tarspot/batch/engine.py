@@ -272,11 +272,16 @@ def run_batch(
             plans[spec.flight_id] = (
                 seg.plan_for(spec, split_len, spans.get(spec.flight_id), pieces=n)
                 if (split_len or n > 1) else None)
-        # Longest task first (what Dask's queue then runs in order): the sizes are the videos'
-        # durations where known (a split), else their bytes; a split flight's segments count
-        # their share. Equal sizes keep the manifest order.
+        # Longest task first: submitted in that order (a cluster with free slots starts tasks
+        # as they arrive) and with that Dask priority (a saturated one runs its queue by it).
+        # Sizes are the videos' durations where known (a split), else their bytes; a split
+        # flight's segments count their share; equal sizes keep the manifest order.
         sizes = {s.flight_id: _task_size(s, spans.get(s.flight_id)) for s in todo}
-        for spec in todo:
+
+        def piece(s: FlightSpec) -> float:
+            return sizes[s.flight_id] / max(1, len(plans[s.flight_id] or ()))
+
+        for spec in sorted(todo, key=lambda s: -piece(s)):
             fdir = out / "flights" / spec.flight_id
             fp = spec.fingerprint()
             plan = plans[spec.flight_id]
