@@ -107,6 +107,8 @@ def make_survey(folder: Path, minutes: float, *, width: int = 1280, height: int 
 def decode_all(video: Path) -> tuple[float, int]:
     import av
 
+    global DECODE_CPU_S
+    c0 = os.times()
     t0 = time.perf_counter()
     n = 0
     with av.open(str(video)) as c:
@@ -115,23 +117,32 @@ def decode_all(video: Path) -> tuple[float, int]:
         for f in c.decode(s):
             f.to_ndarray(format="rgb24")
             n += 1
+    c1 = os.times()
+    DECODE_CPU_S = (c1.user - c0.user) + (c1.system - c0.system)
     return time.perf_counter() - t0, n
+
+
+DECODE_CPU_S = float("nan")  #: CPU seconds of the last decode_all (all threads)
 
 
 def run_analyze(video: Path, log: Path, out: Path, offset: float, *extra: str,
                 tree: Path | None = None) -> tuple[float, float, dict]:
     """Wall time, peak RSS (MB) and summary of one analyze run in a fresh subprocess.
 
+    The summary gets ``_cpu_s``: user + system CPU seconds of the run (all its threads; less
+    sensitive to other jobs on a shared machine than the wall time).
+
     ``tree``: run the tarspot found in that folder (``PYTHONPATH``) instead of the installed one.
     """
     # VmHWM (peak RSS of this process image) rather than ru_maxrss, which on Linux keeps the
     # pre-exec peak of the forking parent (the bench holds a large ground texture).
     code = (
-        "import json,sys,time;from tarspot.cli.main import main\n"
+        "import json,os,sys,time;from tarspot.cli.main import main\n"
         "t=time.perf_counter()\n"
         "try:\n main(sys.argv[1:])\nexcept SystemExit as e:\n code=e.code\n"
         "hwm=[int(l.split()[1]) for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
-        "print(json.dumps({'wall':time.perf_counter()-t,'code':code,'rss_mb':hwm/1024}),file=sys.stderr)\n"
+        "c=os.times();cpu=c.user+c.system\n"
+        "print(json.dumps({'wall':time.perf_counter()-t,'cpu':cpu,'code':code,'rss_mb':hwm/1024}),file=sys.stderr)\n"
     )
     cmd = [sys.executable, "-c", code, "-q", "analyze", str(video), str(log), "--out", str(out), "--overwrite",
            "--no-resume", "--time-offset", str(offset), "--sync", "manual", "--json", *extra]
@@ -142,7 +153,9 @@ def run_analyze(video: Path, log: Path, out: Path, offset: float, *extra: str,
     stats = json.loads(p.stderr.strip().splitlines()[-1])
     if stats["code"] not in (0, None):
         raise SystemExit(f"analyze failed: {p.stderr[-2000:]}")
-    return stats["wall"], stats["rss_mb"], json.loads(p.stdout)
+    summary = json.loads(p.stdout)
+    summary["_cpu_s"] = stats["cpu"]
+    return stats["wall"], stats["rss_mb"], summary
 
 
 def main() -> None:
@@ -180,25 +193,31 @@ def main() -> None:
         for _ in range(max(1, a.repeat)):
             dec, n = decode_all(v)
             meas.setdefault("decode_s", []).append(dec)
+            meas.setdefault("decode_cpu_s", []).append(DECODE_CPU_S)
             for prefix, tree in trees:
                 wall, rss, sm = run_analyze(v, lg, work / f"{prefix}out", off, tree=tree)
                 meas.setdefault(f"{prefix}analyze_s", []).append(wall)
+                meas.setdefault(f"{prefix}analyze_cpu_s", []).append(sm["_cpu_s"])
                 meas.setdefault(f"{prefix}peak_rss_mb", []).append(rss)
                 if tree is None:
                     summ = sm
                 if not a.no_kf:
-                    wall_kf, rss_kf, _ = run_analyze(v, lg, work / f"{prefix}out-kf", off, *kf, tree=tree)
+                    wall_kf, rss_kf, sm_kf = run_analyze(v, lg, work / f"{prefix}out-kf", off, *kf, tree=tree)
                     meas.setdefault(f"{prefix}analyze_kf_s", []).append(wall_kf)
+                    meas.setdefault(f"{prefix}analyze_kf_cpu_s", []).append(sm_kf["_cpu_s"])
                     meas.setdefault(f"{prefix}peak_rss_kf_mb", []).append(rss_kf)
         med = {k: float(np.median(x)) for k, x in meas.items()}
         dec = med["decode_s"]
-        row: dict = {"video": name, "frames": n, "decode_s": round(dec, 2)}
+        row: dict = {"video": name, "frames": n, "decode_s": round(dec, 2),
+                     "decode_cpu_s": round(med["decode_cpu_s"], 2)}
         for prefix, _t in trees:
             row[f"{prefix}analyze_s"] = round(med[f"{prefix}analyze_s"], 2)
             row[f"{prefix}ratio"] = round(med[f"{prefix}analyze_s"] / dec, 2)
+            row[f"{prefix}analyze_cpu_s"] = round(med[f"{prefix}analyze_cpu_s"], 2)
             if not a.no_kf:
                 row[f"{prefix}analyze_kf_s"] = round(med[f"{prefix}analyze_kf_s"], 2)
                 row[f"{prefix}ratio_kf"] = round(med[f"{prefix}analyze_kf_s"] / dec, 2)
+                row[f"{prefix}analyze_kf_cpu_s"] = round(med[f"{prefix}analyze_kf_cpu_s"], 2)
             row[f"{prefix}peak_rss_mb"] = round(med[f"{prefix}peak_rss_mb"], 0)
             if not a.no_kf:
                 row[f"{prefix}peak_rss_kf_mb"] = round(med[f"{prefix}peak_rss_kf_mb"], 0)
