@@ -550,6 +550,28 @@ def _candidate_times(video: Any, flight: Any, alignment: Any, camera: Any, opts:
                           ground_alt_m=opts.ground_alt_m),
             float,
         )
+    return _finish_candidates(video, t, opts)
+
+
+def _guess_candidates(video: Any, opts: AnalyzeOptions) -> np.ndarray | None:
+    """The candidate times when the log covers the whole video: known before the log is read.
+
+    Only for time sampling (``--every`` / the default), which depends on the frame times and the
+    log's span only. ``analyze`` decodes these while it reads the log, and keeps what was decoded
+    only if the real candidate times turn out equal (else it starts over with those).
+    """
+    if opts.distance_m is not None or opts.overlap is not None:
+        return None
+    from tarspot.sync import nearest_on_grid
+
+    ft = np.asarray(video.frame_times(), float)
+    if len(ft) == 0:
+        return None
+    return _finish_candidates(video, nearest_on_grid(ft, opts.every_s or 0.2), opts)
+
+
+def _finish_candidates(video: Any, t: np.ndarray, opts: AnalyzeOptions) -> np.ndarray:
+    """Sampled times -> candidates: snapped to keyframes if decoding only those, the time range."""
     if _use_keyframes(video, opts):
         kt = np.asarray(video.keyframe_times(), float)
         if len(kt):
@@ -810,24 +832,40 @@ def _analyze(
 
     warm = threading.Thread(target=_warm, daemon=True)
     warm.start()
-    flight = read_flight(lpath)
     video = open_video(vids[0] if len(vids) == 1 else vids, threads=opts.threads)
-    reference = Q.parse_reference(opts.reference) if opts.reference else None
-    alignment = align(video, flight, method=opts.sync, time_offset_s=opts.time_offset_s)
-    camera = Camera.load(opts.camera, width=video.width, height=video.height)
-
-    cand = _candidate_times(video, flight, alignment, camera, opts)
-    if len(cand) == 0:
-        raise NoOverlapError("no video frame falls inside the analyzed time range")
-    # The decoder starts now, so that it runs while the rest is set up (and, with a deeper queue,
-    # while a kept frame is processed); everything below closes it on the way out.
     key = fingerprint(vpath, lpath, opts)
     ckpt = Checkpoint(out_dir, key)
     records = ckpt.load() if opts.resume else []
     start_pos = max((r["pos_end"] for r in records), default=0)
-    source = _FrameSource(video, cand[start_pos:], _use_keyframes(video, opts), threaded=opts.workers >= 2)
-    source.start()
+    keyframes = _use_keyframes(video, opts)
+    threaded = opts.workers >= 2
+    # The decoder runs while the log is read and everything is set up (and, with its queue, while
+    # a kept frame is processed). With time sampling the candidates are guessed from the video
+    # alone (the log usually covers it all) and decoding starts at once; a wrong guess is thrown
+    # away once the real candidates are known. Everything below closes the decoder on the way out.
+    guess = _guess_candidates(video, opts) if threaded and start_pos == 0 else None
+    errors0 = int(getattr(video, "decode_errors", 0))
+    source: _FrameSource | None = None
+    if guess is not None and len(guess):
+        source = _FrameSource(video, guess, keyframes, threaded=True)
+        source.start()
     try:
+        flight = read_flight(lpath)
+        reference = Q.parse_reference(opts.reference) if opts.reference else None
+        alignment = align(video, flight, method=opts.sync, time_offset_s=opts.time_offset_s)
+        camera = Camera.load(opts.camera, width=video.width, height=video.height)
+
+        cand = _candidate_times(video, flight, alignment, camera, opts)
+        if len(cand) == 0:
+            raise NoOverlapError("no video frame falls inside the analyzed time range")
+        if source is not None and not (guess is not None and np.array_equal(cand, guess)):
+            source.close()
+            video.decode_errors = errors0  # what it counted is decoded again
+            source = None
+            log.debug("candidate guess did not hold: decoding restarts")
+        if source is None:
+            source = _FrameSource(video, cand[start_pos:], keyframes, threaded=threaded)
+            source.start()
         poses = frame_poses(flight, alignment, cand, ground_alt_m=opts.ground_alt_m)
         attitude_known = flight.has("attitude") and bool(np.isfinite(poses["roll_rad"].to_numpy(float)).any())
         if not attitude_known:
@@ -1027,7 +1065,8 @@ def _analyze(
             ckpt.remove()
         return result
     finally:
-        source.close()
+        if source is not None:
+            source.close()
 
 
 def _push_thumb(heap: list[Any], item: tuple[float, int, int, bytes], cap: int) -> None:

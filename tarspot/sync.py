@@ -1230,6 +1230,23 @@ def _footprint_extent_fn(camera: Camera | None, width: int, height: int) -> Call
     return extent_pinhole
 
 
+def nearest_on_grid(t_in: np.ndarray, every_s: float) -> np.ndarray:
+    """The frame time nearest each time of ``t_in[0], t_in[0] + every_s, ...`` (sorted, unique).
+
+    ``t_in``: sorted frame times (s); an earlier frame wins a tie. ``select_frames(every_s=...)``
+    applies this to the frames inside the log's position data.
+    """
+    grid = np.arange(t_in[0], t_in[-1] + 1e-9, every_s)
+    j = (
+        np.clip(np.searchsorted(t_in, grid), 1, len(t_in) - 1)
+        if len(t_in) > 1
+        else np.zeros(len(grid), int)
+    )
+    if len(t_in) > 1:
+        j = np.where(np.abs(t_in[j - 1] - grid) <= np.abs(t_in[j] - grid), j - 1, j)
+    return np.unique(t_in[j])
+
+
 def select_frames(
     video: Video | ArrayLike,
     flight: Flight,
@@ -1279,16 +1296,7 @@ def select_frames(
     if every_s is not None:
         if not every_s > 0:
             raise InputError(f"--every must be > 0 (got {every_s})")
-        t_in = ft[idx]
-        grid = np.arange(t_in[0], t_in[-1] + 1e-9, every_s)
-        j = (
-            np.clip(np.searchsorted(t_in, grid), 1, len(t_in) - 1)
-            if len(t_in) > 1
-            else np.zeros(len(grid), int)
-        )
-        if len(t_in) > 1:
-            j = np.where(np.abs(t_in[j - 1] - grid) <= np.abs(t_in[j] - grid), j - 1, j)
-        return np.unique(t_in[j])
+        return nearest_on_grid(ft[idx], every_s)
     if distance_m is not None:
         if not distance_m > 0:
             raise InputError(f"--distance must be > 0 m (got {distance_m})")

@@ -257,3 +257,22 @@ def test_thread_budget_one_gives_the_same_results(survey, result, tmp_path):
         assert (r.out_dir / name).read_bytes() == (result.out_dir / name).read_bytes(), name
     with pytest.raises(InputError):
         AnalyzeOptions(threads=0).validated()
+
+
+def test_decoding_started_on_a_wrong_candidate_guess_restarts(survey, tmp_path):
+    """analyze starts decoding before the log is read, guessing that the log covers the whole
+    video; when it does not (here the video's first seconds precede the log), what was decoded
+    is dropped and the outputs equal those of a run that never guessed (workers=1)."""
+    from tarspot import pipeline as P
+    from tarspot.video import open_video
+
+    o = opts(tmp_path / "a", time_offset_s=-2.0, every_s=0.5, thumbnails=2)
+    guess = P._guess_candidates(open_video(survey.video), o)
+    a = analyze(survey.video, survey.log, o)
+    b = analyze(survey.video, survey.log, opts(tmp_path / "b", time_offset_s=-2.0, every_s=0.5, thumbnails=2,
+                                               workers=1))
+    frames = pd.read_csv(a.out_dir / "frames.csv")
+    assert frames["t_video_s"].min() >= 1.9 and guess.min() < 0.1  # the guess was wrong
+    for name in ("frames.csv", "detections.csv", "grid.geojson", "suspects.geojson"):
+        assert (a.out_dir / name).read_bytes() == (b.out_dir / name).read_bytes(), name
+    assert a.summary["frames_failed"] == b.summary["frames_failed"] == 0
