@@ -345,3 +345,43 @@ def test_yaw_rate_blurs_tangentially(small_field: Field) -> None:
     # the sides blurred, the centre (near the rotation axis) much less
     assert ratio["left"] < 0.8 and ratio["right"] < 0.8, ratio
     assert ratio["centre"] > ratio["left"] + 0.1 and ratio["centre"] > ratio["right"] + 0.1, ratio
+
+
+def _decode_rgb(path: Path) -> np.ndarray:
+    with av.open(str(path)) as c:
+        return np.stack([fr.to_ndarray(format="rgb24") for fr in c.decode(c.streams.video[0])])
+
+
+def test_tile_worker_process_gives_the_same_video(
+    small_field: Field, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Tiles made ahead of the camera by the worker process = tiles made in the render loop."""
+    sim = _over_patch(small_field, duration=3.5, speed=9.0)
+    made_here: list[int] = []
+    orig = Field.render_window
+
+    def counting(self: Field, *a, **k):  # type: ignore[no-untyped-def]
+        made_here.append(1)
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(Field, "render_window", counting)
+    videos = []
+    n_local = []
+    for worker in (False, True):
+        made_here.clear()
+        path = tmp_path / f"w{int(worker)}.mp4"
+        render_survey(
+            sim,
+            path,
+            field=FieldConfig.load("small"),  # a fresh field (empty tile cache) each time
+            resolution="180p",
+            duration_s=2.0,
+            gpmf=False,
+            texel_m=0.012,
+            tile_process=worker,
+        )
+        videos.append(_decode_rgb(path))
+        n_local.append(len(made_here))
+    assert n_local[1] < n_local[0]  # the worker made some of the tiles
+    assert videos[0].shape == videos[1].shape
+    assert np.array_equal(videos[0], videos[1])

@@ -745,6 +745,14 @@ class Field:
                 self._tiles_pending.pop(key).set()
         return r
 
+    def put_tile(self, ty: int, tx: int, texel_m: float, raster: Raster) -> None:
+        """Cache tile ``(ty, tx)`` made elsewhere (e.g. by a worker process from the same config)."""
+        with self._tiles_lock:
+            self._tiles[(ty, tx, float(texel_m))] = raster
+            self._tiles.move_to_end((ty, tx, float(texel_m)))
+            while len(self._tiles) > self.cache_tiles:
+                self._tiles.popitem(last=False)
+
     def has_tile(self, ty: int, tx: int, texel_m: float) -> bool:
         """Whether tile ``(ty, tx)`` is cached or being generated."""
         key = (ty, tx, float(texel_m))

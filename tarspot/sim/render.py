@@ -24,6 +24,10 @@ import json
 import logging
 import math
 import os
+import pickle
+import subprocess
+import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -44,7 +48,7 @@ from tarspot.geo.camera import Camera
 from tarspot.geo.earth import Origin, ned_to_geodetic
 from tarspot.geo.project import R_bc, R_nb, ground_to_pixels
 from tarspot.progress import ProgressFn
-from tarspot.sim.field import CLASS_DRY, Field, FieldConfig, value_noise_points
+from tarspot.sim.field import CLASS_DRY, Field, FieldConfig, Raster, value_noise_points
 
 log = logging.getLogger(__name__)
 
@@ -68,6 +72,7 @@ _BLUR_REGIONS = 3  # motion blur is applied per region of a 3 x 3 grid (rotation
 SKY_RGB = (186.0, 202.0, 226.0)
 _SALT_CLOUD = 71
 _PREFETCH_S = 1.0  # field tiles are generated this far ahead of the camera (video seconds)
+_TILE_PROCESS_MIN_S = 10.0  # clips this long generate tiles in a worker process by default
 _ENCODE_QUEUE = 4
 _LAZY_SOIL_FRAC = 0.4  # frames rendered but not yet encoded (bounds memory)
 
@@ -401,6 +406,10 @@ class SurveyRenderer:
         uu, vv = np.meshgrid(uc, vc)
         self.rays_c = camera.pixels_to_rays(uu.ravel(), vv.ravel()).reshape(self.ny_c, self.nx_c, 3)
         self.row_frac = vc / max(h - 1, 1) - 0.5  # row time offset / readout
+        ii, jj = np.meshgrid(np.arange(self.ny_c), np.arange(self.nx_c), indexing="ij")
+        border = (ii == 0) | (ii == self.ny_c - 1) | (jj == 0) | (jj == self.nx_c - 1)
+        self._edge = (ii[border], jj[border])
+        self.tile_feeder: TileFeeder | None = None
         self.up = np.array([[1.0 / self.step, 0, 0], [0, 1.0 / self.step, 0]])
         self._mosaic_key: tuple[int, int, int, int] | None = None
         self._mosaic: tuple[NDArray[np.uint8], NDArray[np.uint8], float, float] | None = None
@@ -471,30 +480,35 @@ class SurveyRenderer:
             int(math.floor((e_hi + m) / tm)),
         )
 
-    def prefetch(self, t_sim: float) -> int:
-        """Generate (into the field's tile cache) the tiles a frame at ``t_sim`` will need.
+    def tiles_for(self, t_sim: float) -> list[tuple[int, int]]:
+        """Field tiles ``(ty, tx)`` a new mosaic for a frame at ``t_sim`` would hold.
 
-        Thread-safe with :meth:`render` (``render_survey`` runs it ahead of the camera in a
-        background thread); the frames do not depend on it. Returns the tiles generated.
+        From the rays of the coarse map grid's border (the footprint's outline) on both
+        planes; for generating tiles ahead of the camera (the frames do not depend on it).
         """
-        t_rows = self.row_times(t_sim)
+        ri, ci = self._edge
+        t_rows = self.row_times(t_sim)[ri]
+        p = self.pose(t_rows)
+        r = R_nb(p["roll_rad"], p["pitch_rad"], p["yaw_rad"]) @ self.r_bc
+        d = np.einsum("kij,kj->ki", r, self.rays_c[ri, ci])
+        agl = self.ground_down_m - p["down_m"]
         lo_n = lo_e = math.inf
         hi_n = hi_e = -math.inf
         for plane in (self.field.canopy_plane_m, 0.0):
-            n, e, valid, _ = self.ground_maps(t_rows, plane)
-            if valid.any():
-                lo_n, hi_n = min(lo_n, float(n[valid].min())), max(hi_n, float(n[valid].max()))
-                lo_e, hi_e = min(lo_e, float(e[valid].min())), max(hi_e, float(e[valid].max()))
+            h = agl - plane
+            with np.errstate(invalid="ignore", divide="ignore"):
+                t = h / d[:, 2]
+            ok = (d[:, 2] > 1e-6) & (h > 0.02) & np.isfinite(t)
+            t = np.minimum(t, (10.0 * np.maximum(agl, 1.0) + 20.0) / np.hypot(d[:, 0], d[:, 1]))
+            if ok.any():
+                n = (p["north_m"] + t * d[:, 0])[ok]
+                e = (p["east_m"] + t * d[:, 1])[ok]
+                lo_n, hi_n = min(lo_n, float(n.min())), max(hi_n, float(n.max()))
+                lo_e, hi_e = min(lo_e, float(e.min())), max(hi_e, float(e.max()))
         if not math.isfinite(lo_n):
-            return 0
+            return []
         key = self._mosaic_extent(lo_n, hi_n, lo_e, hi_e)
-        made = 0
-        for ty in range(key[0], key[1] + 1):
-            for tx in range(key[2], key[3] + 1):
-                if not self.field.has_tile(ty, tx, self.texel):
-                    self.field.tile(ty, tx, self.texel)
-                    made += 1
-        return made
+        return [(ty, tx) for ty in range(key[0], key[1] + 1) for tx in range(key[2], key[3] + 1)]
 
     def _mosaic_for(
         self, n_lo: float, n_hi: float, e_lo: float, e_hi: float
@@ -511,14 +525,17 @@ class SurveyRenderer:
             if k0[0] <= need[0] and k0[1] >= need[1] and k0[2] <= need[2] and k0[3] >= need[3]:
                 return self._mosaic
         key = self._mosaic_extent(n_lo, n_hi, e_lo, e_hi)
-        rows_c: list[NDArray[np.uint8]] = []
-        rows_s: list[NDArray[np.uint8]] = []
-        for ty in range(key[0], key[1] + 1):
-            tiles = [self.field.tile(ty, tx, self.texel) for tx in range(key[2], key[3] + 1)]
-            rows_c.append(np.concatenate([t.canopy_rgba for t in tiles], axis=1))
-            rows_s.append(np.concatenate([t.soil_rgb for t in tiles], axis=1))
-        canopy = np.ascontiguousarray(np.concatenate(rows_c, axis=0))
-        soil = np.ascontiguousarray(np.concatenate(rows_s, axis=0))
+        tp = Field.TILE_PX
+        ny, nx = key[1] - key[0] + 1, key[3] - key[2] + 1
+        canopy = np.empty((ny * tp, nx * tp, 4), np.uint8)
+        soil = np.empty((ny * tp, nx * tp, 3), np.uint8)
+        for i, ty in enumerate(range(key[0], key[1] + 1)):
+            for j, tx in enumerate(range(key[2], key[3] + 1)):
+                if self.tile_feeder is not None:
+                    self.tile_feeder.collect((ty, tx))
+                t = self.field.tile(ty, tx, self.texel)
+                canopy[i * tp : (i + 1) * tp, j * tp : (j + 1) * tp] = t.canopy_rgba
+                soil[i * tp : (i + 1) * tp, j * tp : (j + 1) * tp] = t.soil_rgb
         self._mosaic_key = key
         self._mosaic = (canopy, soil, key[0] * tm, key[2] * tm)
         return self._mosaic
@@ -762,6 +779,123 @@ class SurveyRenderer:
         return cls, pid
 
 
+# ---------------------------------------------------------------------- tile feeder
+
+
+def _tile_worker_main() -> None:  # pragma: no cover - runs in the worker process
+    """Worker loop: a pickled FieldConfig, then ``(ty, tx, texel_m)`` requests on stdin, one
+    pickled ``((ty, tx), Raster)`` per request on stdout; ``None`` ends it."""
+    proto_in = sys.stdin.buffer
+    proto_out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)  # anything printed by accident goes to stderr, not into the protocol
+    cv2.setNumThreads(1)
+    field = Field(pickle.load(proto_in), cache_tiles=0)
+    size_px = Field.TILE_PX
+    while True:
+        req = pickle.load(proto_in)
+        if req is None:
+            break
+        ty, tx, texel = req
+        size = size_px * texel
+        r = field.render_window(ty * size, tx * size, size_px, size_px, texel)
+        pickle.dump(((ty, tx), r), proto_out, protocol=pickle.HIGHEST_PROTOCOL)
+        proto_out.flush()
+
+
+class TileFeeder:
+    """Generates a field's tiles in a worker process, ahead of the camera.
+
+    The worker (``python -c`` running :func:`_tile_worker_main`, talking pickles over its
+    stdin/stdout) holds its own :class:`Field` built from the same config - tiles are pure
+    functions of the config and the tile index, so they are identical to in-process ones -
+    and finished tiles go into the parent field's cache. Tile generation is Python-heavy: in
+    a thread it fought the render loop and the encoder for the GIL (on the loaded 2-core
+    machine a clip took longer with a prefetch thread than without one); a process shares
+    nothing. A separate interpreter rather than ``multiprocessing``: ``spawn`` re-runs the
+    caller's main script in the child, ``fork`` copies a process that has live threads.
+    If the worker fails, the renderer generates the tiles itself.
+    """
+
+    def __init__(self, field: Field, texel_m: float) -> None:
+        self.field = field
+        self.texel = float(texel_m)
+        self._queued: set[tuple[int, int]] = set()
+        self._done: dict[tuple[int, int], Raster] = {}
+        self._cond = threading.Condition()
+        self._failed = False
+        proc = subprocess.Popen(
+            [sys.executable, "-c", "from tarspot.sim.render import _tile_worker_main as m; m()"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+        )
+        assert proc.stdin is not None and proc.stdout is not None
+        self._proc = proc
+        self._stdin, self._stdout = proc.stdin, proc.stdout
+        _send(field.config, self._stdin)
+        self._stdin.flush()
+        self._reader = threading.Thread(target=self._read, name="tarspot-tile-reader", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        try:
+            while True:
+                key, raster = pickle.load(self._stdout)
+                with self._cond:
+                    self._done[key] = raster
+                    self._cond.notify_all()
+        except Exception:  # EOF (closed or died)
+            with self._cond:
+                self._failed = True
+                self._cond.notify_all()
+
+    def request(self, tiles: Sequence[tuple[int, int]]) -> None:
+        """Queue the tiles that are neither cached nor queued yet."""
+        if self._failed:
+            return
+        try:
+            for key in tiles:
+                if key not in self._queued and not self.field.has_tile(key[0], key[1], self.texel):
+                    self._queued.add(key)
+                    _send((key[0], key[1], self.texel), self._stdin)
+            self._stdin.flush()
+        except OSError as exc:
+            log.warning("tile worker failed (%s); generating tiles in-process", exc)
+            self._failed = True
+
+    def collect(self, need: tuple[int, int] | None = None) -> None:
+        """Move finished tiles into the field's cache; wait for ``need`` if it is queued."""
+        with self._cond:
+            if need is not None and need in self._queued:
+                while need not in self._done and not self._failed:
+                    self._cond.wait()
+            done, self._done = self._done, {}
+        for key, raster in done.items():
+            self._queued.discard(key)
+            self.field.put_tile(key[0], key[1], self.texel, raster)
+        if need is not None and need in self._queued:  # the worker died: make it here
+            self._queued.discard(need)
+
+    def close(self) -> None:
+        """Stop the worker (queued tiles are dropped)."""
+        proc = self._proc
+        try:
+            _send(None, self._stdin)
+            self._stdin.close()
+        except OSError:
+            pass
+        try:
+            proc.wait(timeout=30)
+        except Exception:
+            proc.kill()
+            proc.wait()
+        self._reader.join(timeout=5)
+        self._queued.clear()
+
+
+def _send(obj: Any, fh: Any) -> None:
+    pickle.dump(obj, fh, protocol=pickle.HIGHEST_PROTOCOL)
+
+
 # ---------------------------------------------------------------------- telemetry
 
 
@@ -881,6 +1015,7 @@ def render_survey(
     gps_lock_s: float = 2.0,
     overwrite: bool = True,
     deterministic: bool = True,
+    tile_process: bool | None = None,
 ) -> RenderSummary:
     """Render a GoPro-like survey video of ``field`` along the simulated flight ``result``.
 
@@ -930,6 +1065,10 @@ def render_survey(
     deterministic : bool
         Bit-reproducible H.264 (x264 without macroblock-tree rate control; see
         ``GoProWriter(reproducible=True)``).
+    tile_process : bool, optional
+        Generate field tiles ahead of the camera in a worker process (default: for clips of
+        10 s or more; a second of start-up is not worth it for short ones). The video is
+        the same either way.
 
     Returns
     -------
@@ -1052,21 +1191,28 @@ def render_survey(
             )
         # encode in a worker thread (PyAV releases the GIL) while the next frame renders;
         # one worker keeps the frame order, a short queue bounds memory. Field tiles are
-        # generated ahead of the camera (about a second) in another thread, so that a new row
-        # of tiles does not stall the render loop (and idle the encoder)
+        # generated ahead of the camera (about a second) in a worker process, so that a new
+        # row of tiles neither stalls the render loop nor competes with it for the GIL
         pending: deque[Future[int]] = deque()
         encoder = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tarspot-encode")
-        tiler = ThreadPoolExecutor(max_workers=1, thread_name_prefix="tarspot-tiles")
-        ahead: Future[int] | None = None
+        if tile_process is None:
+            tile_process = n_frames / float(q_fps) >= _TILE_PROCESS_MIN_S
+        feeder = None
+        if tile_process:
+            try:
+                feeder = TileFeeder(the_field, texel)
+            except OSError as exc:  # no interpreter to start: tiles are made in-process
+                log.warning("cannot start the tile worker (%s); generating tiles in-process", exc)
+        renderer.tile_feeder = feeder
         lookahead = max(1, int(round(_PREFETCH_S * float(q_fps))))
         try:
             for k in range(n_frames):
-                if ahead is None or ahead.done():
-                    if ahead is not None:
-                        ahead.result()
-                    j = min(k + lookahead, n_frames - 1)
-                    ahead = tiler.submit(renderer.prefetch, float(t_sim[j]))
                 img, info = renderer.render(float(t_sim[k]), t_video=float(t_video[k]))
+                if feeder is not None and k % 4 == 0:
+                    feeder.collect()
+                    feeder.request(
+                        renderer.tiles_for(float(t_sim[min(k + lookahead, n_frames - 1)]))
+                    )
                 pending.append(encoder.submit(writer.add_frame, img, shutter_s=shutter_s))
                 while len(pending) > _ENCODE_QUEUE:
                     pending.popleft().result()
@@ -1076,7 +1222,9 @@ def render_survey(
             while pending:
                 pending.popleft().result()
         finally:
-            tiler.shutdown(wait=True, cancel_futures=True)
+            renderer.tile_feeder = None
+            if feeder is not None:
+                feeder.close()
             encoder.shutdown(wait=True, cancel_futures=True)
     paths = tuple(writer.close())
     frames = pd.DataFrame(frames_rows)
