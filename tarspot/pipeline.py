@@ -96,10 +96,11 @@ class AnalyzeOptions:
 
     Execution (results do not depend on these): ``workers`` 2 decodes ahead in a worker thread,
     1 decodes inline. ``threads`` is the CPU thread budget of the run: None = all cores (FFmpeg's,
-    OpenCV's and numba's own defaults); N caps the decoder's threads, OpenCV's pool, numba's
-    parallel LUT gather and the LUT build at N (the decode-ahead thread of ``workers=2`` is extra:
-    it mostly waits on the decoder). ``tarspot batch`` runs one analysis per single-threaded Dask
-    worker with ``threads=1``.
+    OpenCV's and numba's own defaults); N caps FFmpeg's decoder and colour-conversion threads,
+    OpenCV's pool, a first-time LUT build and, if something in the process imported numba, its
+    parallel kernels called from the run's threads, at N (the decode and sharpness threads of
+    ``workers=2`` are extra: they mostly wait on FFmpeg and OpenCV). ``tarspot batch`` runs one
+    analysis per single-threaded Dask worker with ``threads=1``.
     """
 
     out_dir: str | None = None
