@@ -336,11 +336,14 @@ def main(argv: list[str] | None = None) -> int:
             speed("cli_seq", "cli_batch"))
         row(f"commands: `tarspot batch --workers {a.workers} --split-s auto`", "cli_batch_auto",
             speed("cli_seq", "cli_batch_auto"))
+    t3, c3 = med("seq3"), med("seq3", 1)
+    fig["ideal_bound_three"] = a.workers * t3 / c3
+    print(f"\nsequential `analyze` keeps {c3 / t3:.2f} cores busy: {a.workers} workers doing the "
+          f"same CPU work can be at most {a.workers} / {c3 / t3:.2f} = "
+          f"{fig['ideal_bound_three']:.2f}x faster (no batch overhead, perfect balance)")
     if pin:
-        t3 = med("seq3")
-        print(f"\nanalyze's own threads vs one core: {pin[0] / t3:.2f}x (3 flights), "
-              f"{pin[2] / med('long_analyze'):.2f}x (long video); ideal bound for "
-              f"{a.workers} single-core workers: {a.workers * t3 / pin[0]:.2f}x")
+        print(f"analyze's own threads vs one core (wall): {pin[0] / t3:.2f}x (3 flights), "
+              f"{pin[2] / med('long_analyze'):.2f}x (long video)")
     print(f"\npeak RSS: analyze in-process {fig['analyze_peak_rss_mb']:.0f} MB, "
           f"largest worker {fig['worker_peak_rss_mb']:.0f} MB")
     if a.json:
