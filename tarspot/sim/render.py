@@ -410,6 +410,9 @@ class SurveyRenderer:
         border = (ii == 0) | (ii == self.ny_c - 1) | (jj == 0) | (jj == self.nx_c - 1)
         self._edge = (ii[border], jj[border])
         self.tile_feeder: TileFeeder | None = None
+        self._last_rays: (
+            tuple[NDArray[np.float64], dict[str, NDArray[np.float64]], NDArray[np.float64]] | None
+        ) = None
         self.up = np.array([[1.0 / self.step, 0, 0], [0, 1.0 / self.step, 0]])
         self._mosaic_key: tuple[int, int, int, int] | None = None
         self._mosaic: tuple[NDArray[np.uint8], NDArray[np.uint8], float, float] | None = None
@@ -451,9 +454,14 @@ class SurveyRenderer:
         NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], dict[str, NDArray[np.float64]]
     ]:
         """Coarse-grid (north, east) where pixel rays hit a plane ``plane_m`` above the ground."""
-        p = self.pose(t_rows)
-        r = R_nb(p["roll_rad"], p["pitch_rad"], p["yaw_rad"]) @ self.r_bc  # (ny_c, 3, 3)
-        d = np.einsum("rij,rcj->rci", r, self.rays_c)
+        last = self._last_rays
+        if last is not None and np.array_equal(last[0], t_rows):
+            p, d = last[1], last[2]  # the other plane of the same frame: same rays
+        else:
+            p = self.pose(t_rows)
+            r = R_nb(p["roll_rad"], p["pitch_rad"], p["yaw_rad"]) @ self.r_bc  # (ny_c, 3, 3)
+            d = np.einsum("rij,rcj->rci", r, self.rays_c)
+            self._last_rays = (t_rows.copy(), p, d)
         h = (self.ground_down_m - p["down_m"] - plane_m)[:, None]
         dz = d[..., 2]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -1161,6 +1169,7 @@ def render_survey(
         shutter_s=shutter_s,
         overwrite=overwrite,
         last_known_position=(origin.lat_deg + 0.31, origin.lon_deg - 0.42, origin.alt_m + 35.0),
+        rgb_to_yuv="opencv",
     )
     frames_rows: list[dict[str, float]] = []
     with writer:
