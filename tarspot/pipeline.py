@@ -29,6 +29,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -396,20 +397,27 @@ class RayCache:
         self.max_entries = max_entries
         self.min_points = min_points
         self._rays: dict[tuple[int, int, bytes], tuple[Any, np.ndarray]] = {}
+        self._lock = threading.Lock()  # frames are projected on several threads
 
     def __getstate__(self) -> dict[str, Any]:
         return {"max_entries": self.max_entries, "min_points": self.min_points, "_rays": {}}
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
     def rays(self, cam: Any, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``cam.pixels_to_rays(u, v)``, from the cache when these pixels were asked for before."""
         key = (id(cam), u.size, hashlib.blake2b(u.tobytes() + v.tobytes(), digest_size=16).digest())
-        hit = self._rays.get(key)
+        with self._lock:
+            hit = self._rays.get(key)
         if hit is None or hit[0] is not cam:
             rays = np.asarray(cam.pixels_to_rays(u, v))
             rays.setflags(write=False)
-            if len(self._rays) >= self.max_entries:
-                self._rays.pop(next(iter(self._rays)))
-            hit = self._rays[key] = (cam, rays)
+            with self._lock:
+                if len(self._rays) >= self.max_entries:
+                    self._rays.pop(next(iter(self._rays)))
+                hit = self._rays[key] = (cam, rays)
         return hit[1]
 
     def __call__(
@@ -965,6 +973,43 @@ def _analyze(
                 i = int(np.argmin(np.abs(cand - t)))
             return i, dict(pose_rows[i])
 
+        # Kept frames are segmented on two threads (most of it is OpenCV and numpy, which release
+        # the GIL): with keyframe-only decoding, or while the decoder waits on a full queue, the
+        # segmentation is the critical path and one core would idle. Bins are checkpointed in
+        # order; an interrupted run keeps only those, so a resume recomputes the rest.
+        n_seg = 2 if threaded and (opts.threads is None or opts.threads >= 2) and (os.cpu_count() or 1) >= 2 else 0
+        pool = ThreadPoolExecutor(max_workers=n_seg, thread_name_prefix="tarspot-segment") if n_seg else None
+        pending: deque[tuple[dict[str, Any], dict[str, Any], Any]] = deque()
+
+        def segment(image: np.ndarray, pose: Any, ratio: float) -> tuple[Any, ...]:
+            scores, det, cells, fp = process_frame(image, seg.bits(image), pose, ctx, sharpness=ratio)
+            crops = []
+            if len(det) and opts.thumbnails:
+                qual = D.view_quality(det["area_m2"], det["off_nadir_rad"], np.full(len(det), ratio))
+                for k in np.argsort(-qual)[:3]:
+                    crops.append((float(qual[k]), int(det["frame_index"].iloc[k]), int(det["blob"].iloc[k]),
+                                  crop_thumbnail(image, det.iloc[k])))
+            return scores, det, cells, fp, crops
+
+        def complete(rec: dict[str, Any], row: dict[str, Any], result: tuple[Any, ...]) -> None:
+            scores, det, cells, fp, crops = result
+            row.update(scores)
+            row["status"] = "kept"
+            row["n_detections"] = len(det)
+            rec.update(det=det, cells=cells, footprint=fp)
+            for item in crops:
+                rec["thumbs"].append(item)
+                _push_thumb(thumbs, item, opts.thumbnails * 4)
+
+        def drain(in_flight: int) -> None:
+            """Checkpoint finished bins in order; wait while more than ``in_flight`` are pending."""
+            while pending and (len(pending) > in_flight or pending[0][2] is None or pending[0][2].done()):
+                rec, row, fut = pending.popleft()
+                if fut is not None:
+                    complete(rec, row, fut.result())
+                ckpt.append(rec)
+                records.append(rec)
+
         def finish_bin() -> None:
             best = bin_state["best"]
             rows: list[dict[str, Any]] = bin_state["rows"]
@@ -973,22 +1018,14 @@ def _analyze(
             fr, pose, ratio, row = best
             rec: dict[str, Any] = {"pos_end": bin_state["pos"], "frames": rows, "det": None, "cells": None,
                                    "footprint": None, "thumbs": []}
+            fut = None
             if row["usable"]:
-                bits = seg.bits(fr.image)
-                scores, det, cells, fp = process_frame(fr.image, bits, pose, ctx, sharpness=ratio)
-                row.update(scores)
-                row["status"] = "kept"
-                row["n_detections"] = len(det)
-                rec.update(det=det, cells=cells, footprint=fp)
-                if len(det) and opts.thumbnails:
-                    qual = D.view_quality(det["area_m2"], det["off_nadir_rad"], np.full(len(det), ratio))
-                    for k in np.argsort(-qual)[:3]:
-                        item = (float(qual[k]), int(det["frame_index"].iloc[k]), int(det["blob"].iloc[k]),
-                                crop_thumbnail(fr.image, det.iloc[k]))
-                        rec["thumbs"].append(item)
-                        _push_thumb(thumbs, item, opts.thumbnails * 4)
-            ckpt.append(rec)
-            records.append(rec)
+                if pool is None:
+                    complete(rec, row, segment(fr.image, pose, ratio))
+                else:
+                    fut = pool.submit(segment, fr.image, pose, ratio)
+            pending.append((rec, row, fut))
+            drain(2 * n_seg)
             bin_state.update(key=None, best=None, rows=[])
 
         interrupted = True
@@ -1033,8 +1070,11 @@ def _analyze(
                 if progress:
                     progress(done, total, "frames")
             finish_bin()
+            drain(0)
             interrupted = False
         finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
             source.close()
             ckpt.close()
             if interrupted:

@@ -276,3 +276,22 @@ def test_decoding_started_on_a_wrong_candidate_guess_restarts(survey, tmp_path):
     for name in ("frames.csv", "detections.csv", "grid.geojson", "suspects.geojson"):
         assert (a.out_dir / name).read_bytes() == (b.out_dir / name).read_bytes(), name
     assert a.summary["frames_failed"] == b.summary["frames_failed"] == 0
+
+
+def test_resume_after_an_interrupt_gives_the_uninterrupted_outputs(survey, result, tmp_path):
+    """Kept frames are segmented on two threads and checkpointed in order: bins still in flight
+    when the run is interrupted are not checkpointed, and the resumed run's outputs equal an
+    uninterrupted run's byte for byte."""
+    out = tmp_path / "o"
+
+    def stop_at_a_third(done, total, unit):
+        if done >= total // 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        analyze(survey.video, survey.log, opts(out), progress=stop_at_a_third)
+    seen = []
+    r = analyze(survey.video, survey.log, opts(out), progress=lambda d, t, u: seen.append(d))
+    assert 0 < seen[0] < seen[-1]
+    for name in ("frames.csv", "detections.csv", "suspects.csv", "grid.geojson", "footprints.geojson"):
+        assert (r.out_dir / name).read_bytes() == (result.out_dir / name).read_bytes(), name
