@@ -142,9 +142,13 @@ def run_analyze(video: Path, log: Path, out: Path, offset: float, *extra: str,
         "try:\n main(sys.argv[1:])\nexcept SystemExit as e:\n code=e.code\n"
         "hwm=[int(l.split()[1]) for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
         "c=os.times();cpu=c.user+c.system\n"
-        "print(json.dumps({'wall':time.perf_counter()-t,'cpu':cpu,'code':code,'rss_mb':hwm/1024}),file=sys.stderr)\n"
+        "import tarspot\n"
+        "print(json.dumps({'wall':time.perf_counter()-t,'cpu':cpu,'code':code,'rss_mb':hwm/1024,"
+        "'tarspot':tarspot.__file__}),file=sys.stderr)\n"
     )
-    cmd = [sys.executable, "-c", code, "-q", "analyze", str(video), str(log), "--out", str(out), "--overwrite",
+    # -P: no current directory on sys.path, so --compare TREE really runs TREE (python -c would
+    # otherwise import tarspot from the folder the bench was started in)
+    cmd = [sys.executable, "-P", "-c", code, "-q", "analyze", str(video), str(log), "--out", str(out), "--overwrite",
            "--no-resume", "--time-offset", str(offset), "--sync", "manual", "--json", *extra]
     env = dict(os.environ)
     if tree is not None:
@@ -155,6 +159,7 @@ def run_analyze(video: Path, log: Path, out: Path, offset: float, *extra: str,
         raise SystemExit(f"analyze failed: {p.stderr[-2000:]}")
     summary = json.loads(p.stdout)
     summary["_cpu_s"] = stats["cpu"]
+    summary["_tarspot"] = str(Path(stats["tarspot"]).parent.parent)
     return stats["wall"], stats["rss_mb"], summary
 
 
@@ -189,6 +194,7 @@ def main() -> None:
     for name, v, lg, off in cases:
         load0 = os.getloadavg()[0]
         meas: dict[str, list[float]] = {}
+        srcs: dict[str, str] = {}
         summ: dict = {}
         for _ in range(max(1, a.repeat)):
             dec, n = decode_all(v)
@@ -201,6 +207,7 @@ def main() -> None:
                 meas.setdefault(f"{prefix}peak_rss_mb", []).append(rss)
                 if tree is None:
                     summ = sm
+                srcs[prefix] = sm["_tarspot"]
                 if not a.no_kf:
                     wall_kf, rss_kf, sm_kf = run_analyze(v, lg, work / f"{prefix}out-kf", off, *kf, tree=tree)
                     meas.setdefault(f"{prefix}analyze_kf_s", []).append(wall_kf)
@@ -219,6 +226,7 @@ def main() -> None:
                 row[f"{prefix}ratio_kf"] = round(med[f"{prefix}analyze_kf_s"] / dec, 2)
                 row[f"{prefix}analyze_kf_cpu_s"] = round(med[f"{prefix}analyze_kf_cpu_s"], 2)
             row[f"{prefix}peak_rss_mb"] = round(med[f"{prefix}peak_rss_mb"], 0)
+            row[f"{prefix}tree"] = srcs.get(prefix, "")
             if not a.no_kf:
                 row[f"{prefix}peak_rss_kf_mb"] = round(med[f"{prefix}peak_rss_kf_mb"], 0)
         row.update(frames_kept=summ.get("frames_kept"), suspects=summ.get("suspects"), repeat=max(1, a.repeat),
