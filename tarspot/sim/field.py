@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import cv2
+import numba
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
@@ -989,18 +990,20 @@ class Field:
         leaf = ids > 0
         if not leaf.any():
             return rgba, cls, pid
-        k = ids[leaf] - 1
-        noise = self._texel_noise(n0, e0, ny, nx, texel, _SALT_TEXEL)[leaf]
-        rgb = table["rgb"][k] * (0.94 + 0.12 * noise)[:, None]
-        c = table["cls"][k].copy()
-        speck_u = self._texel_noise(n0, e0, ny, nx, texel, _SALT_TEXEL + 1)[leaf]
-        speck = speck_u < table["speck"][k]
-        rgb[speck] = np.array([38.0, 32.0, 24.0]) * (0.8 + 0.4 * noise[speck, None])
-        c[speck] = np.where(c[speck] == CLASS_DRY, CLASS_DRY_SPECK, CLASS_SPECK)
-        rgba[leaf, :3] = np.clip(rgb, 0, 255).astype(np.uint8)
-        rgba[leaf, 3] = 255
-        cls[leaf] = c
-        pid[leaf] = table["plant"][k]
+        noise = self._texel_noise(n0, e0, ny, nx, texel, _SALT_TEXEL)
+        speck_u = self._texel_noise(n0, e0, ny, nx, texel, _SALT_TEXEL + 1)
+        _colour_texels(
+            ids,
+            np.ascontiguousarray(noise, np.float32),
+            np.ascontiguousarray(speck_u, np.float32),
+            np.ascontiguousarray(table["rgb"], np.float64),
+            np.ascontiguousarray(table["cls"], np.uint8),
+            np.ascontiguousarray(table["plant"], np.int32),
+            np.ascontiguousarray(table["speck"], np.float64),
+            rgba,
+            cls,
+            pid,
+        )
         return rgba, cls, pid
 
     def _soil(
@@ -1232,6 +1235,47 @@ class Field:
             }
         )
         return plants, cells
+
+
+@numba.njit(cache=True, nogil=True)
+def _colour_texels(
+    ids: NDArray[np.int32],
+    noise: NDArray[np.float32],
+    speck_u: NDArray[np.float32],
+    seg_rgb: NDArray[np.float64],
+    seg_cls: NDArray[np.uint8],
+    seg_plant: NDArray[np.int32],
+    seg_speck: NDArray[np.float64],
+    rgba: NDArray[np.uint8],
+    cls: NDArray[np.uint8],
+    pid: NDArray[np.int32],
+) -> None:  # pragma: no cover - compiled
+    """Leaf texels: segment colour x (0.94 + 0.12 noise), or a black stroma speck where the
+    second noise is below the segment's speck density; class and plant id. One pass, the same
+    float32/float64 arithmetic as the NumPy expressions it replaced (bit-identical tiles)."""
+    speck_rgb = (38.0, 32.0, 24.0)
+    for y in range(ids.shape[0]):
+        for x in range(ids.shape[1]):
+            i = ids[y, x]
+            if i <= 0:
+                continue
+            k = i - 1
+            nz = noise[y, x]
+            c = seg_cls[k]
+            is_speck = np.float64(speck_u[y, x]) < seg_speck[k]
+            if is_speck:
+                f = np.float64(np.float32(0.8) + np.float32(0.4) * nz)
+                c = CLASS_DRY_SPECK if c == CLASS_DRY else CLASS_SPECK
+            else:
+                f = np.float64(np.float32(0.94) + np.float32(0.12) * nz)
+            for ch in range(3):
+                base = speck_rgb[ch] if is_speck else seg_rgb[k, ch]
+                v = base * f
+                v = min(max(v, 0.0), 255.0)
+                rgba[y, x, ch] = np.uint8(v)
+            rgba[y, x, 3] = 255
+            cls[y, x] = c
+            pid[y, x] = seg_plant[k]
 
 
 def _strip_polygon(
