@@ -1020,17 +1020,25 @@ class Field:
         mid = value_noise(n0, e0, ny, nx, texel, 0.6, seed, _SALT_SOIL + 1)
         fine = self._fine_noise(n0, e0, ny, nx, texel, _SALT_SOIL + 2)
         rough = soil_cfg.roughness
-        light = 1 + 0.10 * big + np.float32(0.08 * rough) * mid + np.float32(0.12 * rough) * fine
-        # drier crust patches are lighter and yellower
-        yellow = (big + 0.5 * mid)[..., None] * np.array([0.05, 0.02, -0.05], np.float32)
-        soil = base.astype(np.float32)[None, None, :] * (light[..., None] + yellow)
+        # brightness 1 + 0.10 big + 0.08 rough mid + 0.12 rough fine; drier crust patches are
+        # lighter and yellower (+ (big + 0.5 mid) x (0.05, 0.02, -0.05))
+        soil = _soil_base(
+            np.ascontiguousarray(big, np.float32),
+            np.ascontiguousarray(mid, np.float32),
+            np.ascontiguousarray(fine, np.float32),
+            base.astype(np.float32),
+            np.float32(0.08 * rough),
+            np.float32(0.12 * rough),
+        )
         cls = np.zeros((ny, nx), np.uint8)
         self._draw_residue_and_weeds(soil, cls, n0, e0, texel)
         # ambient shade under the canopy: soil between closed rows sits in shadow
         # a low sun leaves the soil between the rows darker
         el = math.radians(self.config.illumination.sun_elevation_deg)
-        soil *= (1.0 - (0.42 + 0.25 * math.cos(el)) * cover)[..., None]
-        return np.clip(soil, 0, 255).astype(np.uint8), cls
+        out = _soil_shade(
+            soil, np.ascontiguousarray(cover, np.float32), np.float32(0.42 + 0.25 * math.cos(el))
+        )
+        return out, cls
 
     def _fine_noise(
         self, n0: float, e0: float, ny: int, nx: int, texel: float, salt: int
@@ -1067,7 +1075,7 @@ class Field:
         return yy.ravel(), xx.ravel()
 
     def _draw_residue_and_weeds(
-        self, soil: NDArray[np.float64], cls: NDArray[np.uint8], n0: float, e0: float, texel: float
+        self, soil: NDArray[np.float32], cls: NDArray[np.uint8], n0: float, e0: float, texel: float
     ) -> None:
         ny, nx = cls.shape
         n1, e1 = n0 + ny * texel, e0 + nx * texel
@@ -1235,6 +1243,46 @@ class Field:
             }
         )
         return plants, cells
+
+
+@numba.njit(cache=True, nogil=True)
+def _soil_base(
+    big: NDArray[np.float32],
+    mid: NDArray[np.float32],
+    fine: NDArray[np.float32],
+    base: NDArray[np.float32],
+    k_mid: np.float32,
+    k_fine: np.float32,
+) -> NDArray[np.float32]:  # pragma: no cover - compiled
+    """Soil colour before residue, weeds and shade (float32, the NumPy expression's order)."""
+    ny, nx = big.shape
+    out = np.empty((ny, nx, 3), np.float32)
+    yellow = (np.float32(0.05), np.float32(0.02), np.float32(-0.05))
+    for y in range(ny):
+        for x in range(nx):
+            b = big[y, x]
+            m = mid[y, x]
+            light = np.float32(1.0) + np.float32(0.1) * b + k_mid * m + k_fine * fine[y, x]
+            crust = b + np.float32(0.5) * m
+            for c in range(3):
+                out[y, x, c] = base[c] * (light + crust * yellow[c])
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _soil_shade(
+    soil: NDArray[np.float32], cover: NDArray[np.float32], k: np.float32
+) -> NDArray[np.uint8]:  # pragma: no cover - compiled
+    """``soil * (1 - k cover)`` clipped to uint8 (float32, as the NumPy expression)."""
+    ny, nx = cover.shape
+    out = np.empty((ny, nx, 3), np.uint8)
+    for y in range(ny):
+        for x in range(nx):
+            f = np.float32(1.0) - k * cover[y, x]
+            for c in range(3):
+                v = soil[y, x, c] * f
+                out[y, x, c] = np.uint8(min(max(v, np.float32(0.0)), np.float32(255.0)))
+    return out
 
 
 @numba.njit(cache=True, nogil=True)
