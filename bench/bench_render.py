@@ -8,8 +8,9 @@ Usage::
     python bench/bench_render.py --clip --ref d1340a3   # ... and the renderer at a git revision
 
 A straight 5 m/s survey pass at 10 m AGL over the default field (a synthetic trajectory, so the
-figure is the renderer's alone); ``--clip`` flies back-and-forth passes along the rows, 10 m apart,
-with banked turns, at 5 m/s and 10 m AGL. Reports frames/s including tile generation, truth and H.264
+figure is the renderer's alone). ``--clip`` renders 60 s of the simulator's survey mission over
+the default field at 10 m AGL and 5 m/s (the "full" scenario: wind, gusts, sensor errors),
+starting 20 s into the flight - rows and turns, the clip a user of ``tarspot simulate`` gets. Reports frames/s including tile generation, truth and H.264
 encoding, and the projected wall time of a 60 s 1080p30 clip (target <= 3 minutes); ``--clip``
 renders that clip for real (1798 frames at 30000/1001 fps) and prints its wall time.
 
@@ -29,6 +30,7 @@ import inspect
 import json
 import math
 import os
+import pickle
 import resource
 import subprocess
 import sys
@@ -81,51 +83,19 @@ def survey_pass(duration_s: float, *, speed: float = 5.0, agl: float = 10.0) -> 
     return _Sim(df, origin=Origin(42.011, -93.742, 300.0, "wgs84"))
 
 
-def survey_lawnmower(
-    duration_s: float, *, speed: float = 5.0, agl: float = 10.0, leg_m: float = 70.0
-) -> _Sim:
-    """Back-and-forth passes along the rows of the default field, 10 m apart, joined by
-    banked semicircular turns (yaw follows the track): what a real survey clip looks like."""
-    from tarspot.geo.earth import Origin
+def simulated_survey() -> tuple[_Sim, float]:
+    """The simulator's survey mission over the default field at 10 m AGL and 5 m/s (the "full"
+    scenario preset: wind, gusts, sensor errors, Kalman estimate in the loop), and the sim
+    time at which the clip starts (survey under way)."""
+    from tarspot.sim.run import simulate
+    from tarspot.sim.scenario import Scenario
 
-    radius = 5.0
-    turn_m = math.pi * radius
-    t = np.arange(0.0, duration_s, 0.01)
-    s = speed * t
-    k = np.floor(s / (leg_m + turn_m)).astype(int)  # leg number
-    u = s - k * (leg_m + turn_m)  # distance into leg k (+ its turn)
-    sign = np.where(k % 2 == 0, 1.0, -1.0)  # north on even legs
-    n_start = np.where(k % 2 == 0, 15.0, 15.0 + leg_m)
-    e_leg = 15.0 + 2 * radius * k
-    on_leg = u < leg_m
-    a = np.clip((u - leg_m) / radius, 0.0, math.pi)  # turn angle so far
-    north = np.where(on_leg, n_start + sign * u, n_start + sign * (leg_m + radius * np.sin(a)))
-    east = np.where(on_leg, e_leg, e_leg + radius * (1 - np.cos(a)))
-    heading = np.where(k % 2 == 0, 0.0, math.pi) + np.where(on_leg, 0.0, sign * a)
-    yaw = np.unwrap(heading)
-    vn, ve = np.gradient(north, t), np.gradient(east, t)
-    r = np.gradient(yaw, t)
-    bank = np.arctan(speed * r / 9.80665)
-    roll = bank + 0.03 * np.sin(2 * math.pi * 0.8 * t)
-    pitch = -0.06 + 0.02 * np.sin(2 * math.pi * 0.5 * t)
-    df = pd.DataFrame(
-        {
-            "t_s": t,
-            "north_m": north,
-            "east_m": east,
-            "down_m": np.full_like(t, -agl),
-            "vn_m_s": vn,
-            "ve_m_s": ve,
-            "vd_m_s": np.zeros_like(t),
-            "roll_rad": roll,
-            "pitch_rad": pitch,
-            "yaw_rad": (yaw + math.pi) % (2 * math.pi) - math.pi,
-            "p_rad_s": np.gradient(roll, t),
-            "q_rad_s": np.gradient(pitch, t),
-            "r_rad_s": r,
-        }
+    sc = Scenario.load("full").with_overrides(
+        {"trajectory": {"kind": "survey", "altitude_m": 10.0, "speed_m_s": 5.0}}
     )
-    return _Sim(df, origin=Origin(42.011, -93.742, 300.0, "wgs84"))
+    r = simulate(sc)
+    r.raise_if_diverged()
+    return _Sim(r.truth, origin=r.origin, utc_start_s=r.utc_start_s, seed=r.seed), 20.0
 
 
 def _cpu_s() -> float:
@@ -135,15 +105,26 @@ def _cpu_s() -> float:
     return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
-def measure(res: str, frames: int, preset: str, path: str = "pass") -> dict[str, Any]:
-    """Render ``frames`` frames at ``res`` (truth included) with the importable tarspot."""
+def measure(res: str, frames: int, preset: str, sim_file: str | None = None) -> dict[str, Any]:
+    """Render ``frames`` frames at ``res`` (truth included) with the importable tarspot.
+
+    ``sim_file``: a pickled ``(_Sim, clock_offset_s)`` (the simulated survey); default the
+    straight pass.
+    """
     import tarspot
     from tarspot.sim.render import render_survey
 
-    make = survey_lawnmower if path == "lawnmower" else survey_pass
-    sim = make(frames / FPS + 1.0)
+    if sim_file:
+        with open(sim_file, "rb") as fh:
+            sim, offset = pickle.load(fh)
+        path = "simulated survey"
+    else:
+        sim, offset, path = survey_pass(frames / FPS + 1.0), 0.0, "straight pass"
     with tempfile.TemporaryDirectory() as tmp:  # untimed warm-up: JIT compile / cache load
-        render_survey(sim, Path(tmp) / "w.mp4", resolution="180p", duration_s=0.05, gpmf=False)
+        render_survey(
+            sim, Path(tmp) / "w.mp4", resolution="180p", duration_s=0.05, gpmf=False,
+            clock_offset_s=offset,
+        )  # fmt: skip
     kwargs: dict[str, Any] = {}
     if "tile_process" in inspect.signature(render_survey).parameters:
         kwargs["tile_process"] = None  # the default choice
@@ -158,6 +139,7 @@ def measure(res: str, frames: int, preset: str, path: str = "pass") -> dict[str,
             duration_s=(frames - 0.5) / FPS,
             truth_path=Path(tmp) / f"truth_{res}.geojson",
             preset=preset,
+            clock_offset_s=offset,
             **kwargs,
         )
         wall = time.perf_counter() - t0
@@ -166,7 +148,7 @@ def measure(res: str, frames: int, preset: str, path: str = "pass") -> dict[str,
     rate = s.n_frames / wall
     return {
         "code": str(Path(tarspot.__file__).parent),
-        "path": path,
+        "trajectory": path,
         "resolution": res,
         "frames": s.n_frames,
         "wall_s": round(wall, 2),
@@ -233,10 +215,9 @@ def main() -> None:
     ap.add_argument("--_one", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._one:
-        res, frames, preset, path = args._one
-        print(json.dumps(measure(res, int(frames), preset, path)))
+        res, frames, preset, sim_file = args._one
+        print(json.dumps(measure(res, int(frames), preset, sim_file or None)))
         return
-    path = "lawnmower" if args.clip else "pass"
     runs = (
         [("1080p", CLIP_FRAMES), ("720p", 300)]
         if args.clip
@@ -245,13 +226,18 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         ref_tree = _extract(args.ref, Path(tmp)) if args.ref else None
+        sim_file = None
+        if args.clip:  # one simulation for both codes (the ref's simulator may differ)
+            sim_file = str(Path(tmp) / "sim.pickle")
+            with open(sim_file, "wb") as fh:
+                pickle.dump(simulated_survey(), fh)
         for res, frames in runs:
-            row = measure(res, frames, args.preset, path)
+            row = measure(res, frames, args.preset, sim_file)
             row["label"] = "current"
             rows.append(row)
             print(json.dumps(row), flush=True)
             if ref_tree is not None:
-                ref = measure_ref(ref_tree, res, frames, args.preset, path)
+                ref = measure_ref(ref_tree, res, frames, args.preset, sim_file)
                 ref["label"] = f"ref {args.ref}"
                 rows.append(ref)
                 print(json.dumps(ref), flush=True)
