@@ -176,10 +176,15 @@ def test_batch_of_one_flight_equals_analyze(flights: dict[str, Any], batch: dict
     assert qa["quality"] == qb["quality"] and qa["tables"] == qb["tables"]
     rec = json.loads((bdir / "flight.json").read_text())
     assert rec["summary"]["suspects"] == direct.summary["suspects"]
-    # same results, but the task ran single-threaded (one worker thread = one core), inline
-    # decoding; analyze alone used its defaults
-    assert (qb["options"]["threads"], qb["options"]["workers"]) == (1, 1)
+    # same results, but the task ran within its thread budget: one core (one worker thread),
+    # decoding inline, or - the last of three tasks on two workers - both workers' cores;
+    # analyze alone used its defaults
+    threads = qb["options"]["threads"]
+    assert threads in (1, 2) and qb["options"]["workers"] == threads
     assert (qa["options"]["threads"], qa["options"]["workers"]) == (None, 2)
+    budgets = sorted(json.loads((batch["out"] / "flights" / f / "quality.json").read_text())[
+        "options"]["threads"] for f in ("f1", "f2"))
+    assert budgets in ([1, 1], [1, 2])
 
 
 def _warm_state(dask_worker: Any) -> dict[str, Any]:

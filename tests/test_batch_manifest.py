@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -206,3 +207,24 @@ def test_task_thread_budget(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(THREADS_ENV, "1")
     o = build_options(spec, Path("out"))
     assert (o.threads, o.workers) == (1, 1)
+
+
+def test_tail_tasks_use_the_idle_slots_threads(monkeypatch: pytest.MonkeyPatch) -> None:
+    from tarspot.batch.segments import tail_thread_scales
+    from tarspot.batch.tasks import THREADS_ENV, build_options
+
+    # three equal flights on two slots: two run side by side, the third alone -> both slots
+    assert tail_thread_scales([60, 60, 60], 2) == [1, 1, 2]
+    assert tail_thread_scales([60] * 4, 2) == [1] * 4  # full rounds: one slot each
+    assert tail_thread_scales([180], 2) == [2]  # a lone flight
+    assert tail_thread_scales([90, 90], 2) == [1, 1]  # a video split in two
+    assert tail_thread_scales([60, 60, 30, 30], 2) == [1, 1, 1, 1]
+    assert tail_thread_scales([60] * 5, 4) == [1, 1, 1, 1, 4]
+    assert tail_thread_scales([60, 60, 60], 1) == [1, 1, 1]
+    from tarspot.batch.manifest import FlightSpec
+
+    spec = FlightSpec(flight_id="a", videos=(Path("v.mp4"),), log=Path("l.bin"))
+    monkeypatch.setenv(THREADS_ENV, "1")
+    o = build_options(spec, Path("out"), thread_scale=2)
+    assert (o.threads, o.workers) == (min(2, len(os.sched_getaffinity(0))), 2 if
+                                      len(os.sched_getaffinity(0)) > 1 else 1)

@@ -281,19 +281,29 @@ def run_batch(
         def piece(s: FlightSpec) -> float:
             return sizes[s.flight_id] / max(1, len(plans[s.flight_id] or ()))
 
-        for spec in sorted(todo, key=lambda s: -piece(s)):
+        order = sorted(todo, key=lambda s: -piece(s))
+        # A task expected to run while other worker slots have nothing left (the last of three
+        # flights on two workers, a lone flight) may use their threads too.
+        n_tasks = [len(plans[s.flight_id] or ()) or 1 for s in order]
+        slots = int(sum(client.nthreads().values())) or 1
+        scales = iter(seg.tail_thread_scales(
+            [piece(s) for s, n in zip(order, n_tasks) for _ in range(n)], slots))
+        for spec, n in zip(order, n_tasks):
             fdir = out / "flights" / spec.flight_id
             fp = spec.fingerprint()
             plan = plans[spec.flight_id]
             key = flight_key(spec, fp, token)
+            mine = [next(scales) for _ in range(n)]
             if plan:
                 flight_futures[spec.flight_id] = seg.submit_split(
                     client, spec, str(fdir), plan, token=token, force=overwrite, key=key,
-                    size=sizes[spec.flight_id])
+                    size=sizes[spec.flight_id], thread_scales=mine)
             else:
+                kw = {"thread_scale": mine[0]} if mine[0] > 1 else {}
                 flight_futures[spec.flight_id] = client.submit(
                     flight_fn, spec, str(fdir), token=token, task_key=key, force=overwrite,
-                    key=key, pure=False, priority=seg.size_priority(sizes[spec.flight_id]))
+                    key=key, pure=False, priority=seg.size_priority(sizes[spec.flight_id]),
+                    **kw)
         with lock:
             for o in outcomes.values():
                 status.flights_skipped += 1

@@ -58,6 +58,33 @@ def _lpt_makespan(tasks: Sequence[float], workers: int) -> float:
     return max(load)
 
 
+def tail_thread_scales(sizes: Sequence[float], slots: int) -> list[int]:
+    """How many worker slots' thread budgets each task may use, from the expected schedule.
+
+    The tasks (``sizes``, in submission order = longest first) are laid out as Dask runs them on
+    ``slots`` single-threaded slots (each starts on the first free slot); a task gets
+    ``slots // (tasks running when it starts)``. Tasks of a full round get 1; a task expected to
+    run while other slots have nothing left to do - the third of three equal flights on two
+    workers, a single flight - gets the idle slots' cores too, instead of leaving them idle.
+    Results do not depend on threads, so this only changes how fast the tail finishes.
+    """
+    if slots <= 1 or not sizes:
+        return [1] * len(sizes)
+    free = [0.0] * slots
+    spans: list[tuple[float, float]] = []
+    for x in sizes:
+        i = free.index(min(free))
+        start = free[i]
+        free[i] = start + max(float(x), 0.0)
+        spans.append((start, free[i]))
+    out = []
+    for start, end in spans:
+        t = start + 1e-6 * max(end - start, 1e-9)
+        running = sum(1 for a, b in spans if a <= t < b) or 1
+        out.append(max(1, slots // running))
+    return out
+
+
 def plan_pieces(duration_s: float, pieces: int, *, start_s: float = 0.0
                 ) -> list[tuple[float, float]]:
     """``pieces`` equal time ranges covering ``[start_s, start_s + duration_s)`` (last one open)."""
@@ -211,8 +238,8 @@ def _checkpoint_of(spec: FlightSpec, out_dir: Path, options: Any) -> Any:
 
 
 def run_segment(spec: FlightSpec, seg_dir: str, time_range_s: tuple[float, float], *,
-                k: int, token: str = "", task_key: str = "", force: bool = False
-                ) -> FlightOutcome:
+                k: int, token: str = "", task_key: str = "", force: bool = False,
+                thread_scale: int = 1) -> FlightOutcome:
     """Analyze one time segment of a flight (a Dask task; errors as values).
 
     Complete = its completion record matches and its checkpoint (what the merge reads) exists.
@@ -228,7 +255,8 @@ def run_segment(spec: FlightSpec, seg_dir: str, time_range_s: tuple[float, float
     except Exception:  # bad options or inputs: run_flight reports them as the failure
         outputs = ()
     o = run_flight(spec, seg_dir, token=token, task_key=task_key, force=force,
-                   time_range_s=rng, outputs=outputs, extra_options=_segment_extra())
+                   time_range_s=rng, outputs=outputs, extra_options=_segment_extra(),
+                   thread_scale=thread_scale)
     return dataclasses.replace(o, segment=k)
 
 
@@ -307,17 +335,19 @@ def size_priority(size: float) -> int:
 
 def submit_split(client: Any, spec: FlightSpec, flight_dir: str,
                  plan: Sequence[tuple[float, float]], *, token: str, force: bool, key: str,
-                 size: float = 0.0) -> Any:
+                 size: float = 0.0, thread_scales: Sequence[int] = ()) -> Any:
     """Submit the segment tasks and the merge task of one flight; returns the merge future.
 
     ``size`` is the flight's work estimate (the unit of :func:`size_priority`): each segment gets
-    the priority of its share.
+    the priority of its share. ``thread_scales``: per segment (:func:`tail_thread_scales`).
     """
     futs = []
     for k, rng in enumerate(plan):
         skey = f"{key}-seg{k:03d}"
+        scale = thread_scales[k] if k < len(thread_scales) else 1
         futs.append(client.submit(run_segment, spec, str(segment_dir(flight_dir, k)), rng, k=k,
                                   token=token, task_key=skey, force=force, key=skey, pure=False,
-                                  priority=size_priority(size / len(plan))))
+                                  priority=size_priority(size / len(plan)),
+                                  thread_scale=scale))
     return client.submit(merge_split, spec, flight_dir, futs, list(plan), token=token,
                          task_key=key, force=force, key=key, pure=False, priority=MERGE_PRIORITY)

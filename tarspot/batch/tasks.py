@@ -278,14 +278,24 @@ def _default_analyze() -> AnalyzeFn:
     return analyze
 
 
+def _usable_cpus() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def build_options(spec: FlightSpec, out_dir: Path, *,
                   time_range_s: tuple[float, float] | None = None,
                   options_cls: type | None = None,
-                  extra: Mapping[str, Any] | None = None) -> Any:
+                  extra: Mapping[str, Any] | None = None,
+                  thread_scale: int = 1) -> Any:
     """The ``AnalyzeOptions`` for ``spec``: its overrides, the flight folder, overwrite allowed.
 
     The batch owns the flight folder (the completion record decides what is redone), so analyze is
     allowed to replace what an interrupted run left there; it resumes from its own checkpoint.
+    ``thread_scale``: the task may use that many worker slots' thread budgets (a task the batch
+    expects to run while other slots are idle), at most the cores this process may use.
     """
     if options_cls is None:
         from tarspot.pipeline import AnalyzeOptions
@@ -300,6 +310,8 @@ def build_options(spec: FlightSpec, out_dir: Path, *,
     if "resume" in names:
         kw["resume"] = True
     budget = task_threads()
+    if budget is not None and thread_scale > 1:
+        budget = max(1, min(budget * int(thread_scale), _usable_cpus()))
     if "threads" in names:
         kw["threads"] = budget
     if "workers" in names and budget is not None:
@@ -343,6 +355,7 @@ def run_flight(
     time_range_s: tuple[float, float] | None = None,
     options_cls: type | None = None,
     extra_options: Mapping[str, Any] | None = None,
+    thread_scale: int = 1,
 ) -> FlightOutcome:
     """Analyze one flight into ``flight_dir``; never raises for the flight's own errors.
 
@@ -366,6 +379,8 @@ def run_flight(
         The options dataclass (default :class:`tarspot.pipeline.AnalyzeOptions`).
     extra_options : mapping, optional
         Further option values set by the batch (applied when the options class has the field).
+    thread_scale : int
+        Worker slots' thread budgets this task may use (:func:`build_options`).
     """
     t0 = time.monotonic()
     out = Path(flight_dir)
@@ -389,7 +404,7 @@ def run_flight(
             raise InputError("; ".join(missing))
         fn = analyze_fn or _default_analyze()
         options = build_options(spec, out, time_range_s=time_range_s, options_cls=options_cls,
-                                extra=extra_options)
+                                extra=extra_options, thread_scale=thread_scale)
         if not hasattr(options, "threads"):
             limit_threads(task_threads())
         reporter.emit(0, None, "frames", state="started")
