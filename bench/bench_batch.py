@@ -179,6 +179,31 @@ def _split_label(out: Path) -> str:
     return ", ".join(f"{k} in {v}" for k, v in segs.items()) or "no split"
 
 
+def cpu_idle_pct(seconds: float = 2.0) -> float:
+    """Share (%) of all CPUs idle over ``seconds`` (Linux /proc/stat; 100 elsewhere)."""
+    def read() -> list[int]:
+        with open("/proc/stat", encoding="ascii") as fh:
+            return [int(x) for x in fh.readline().split()[1:9]]
+    try:
+        a = read()
+        time.sleep(seconds)
+        b = read()
+    except OSError:
+        return 100.0
+    d = [y - x for x, y in zip(a, b)]
+    return 100.0 * (d[3] + d[4]) / max(1, sum(d))
+
+
+def wait_idle(pct: float, max_wait_s: float) -> float:
+    """Wait (at most ``max_wait_s``) until the machine is at least ``pct`` % idle; returns the
+    idle share measured last. Other users' jobs make both sides slower, the batch more."""
+    end = time.monotonic() + max_wait_s
+    idle = cpu_idle_pct()
+    while idle < pct and time.monotonic() < end:
+        idle = cpu_idle_pct()
+    return idle
+
+
 def _median(xs: list[float]) -> float:
     ys = sorted(xs)
     n = len(ys)
@@ -195,6 +220,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=1,
                     help="repeat every measurement (interleaved) and report medians and ranges")
     ap.add_argument("--no-cli", action="store_true", help="skip the command-line rows")
+    ap.add_argument("--wait-idle", type=float, default=0.0, metavar="PCT",
+                    help="before each repetition wait (up to 10 min) until the CPUs are at least "
+                         "PCT %% idle (e.g. 90 on a shared machine)")
     ap.add_argument("--quick", action="store_true", help="3 x 20 s, 1 x 60 s, 320x180")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     a = ap.parse_args(argv)
@@ -233,7 +261,10 @@ def main(argv: list[str] | None = None) -> int:
                            "workers": a.workers, "repeat": a.repeat, "cluster_start_s": [],
                            "batch_warm_up_s": []}
     peak_worker = 0.0
+    idles: list[float] = []
     for _rep in range(a.repeat):
+        if a.wait_idle:
+            idles.append(wait_idle(a.wait_idle, 600.0))
         loads.append(os.getloadavg())
         # the sequential side runs with no cluster alive (an idle LocalCluster's scheduler,
         # nannies and workers use ~0.05-0.1 core for heartbeats and monitors)
@@ -277,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
     pin = pinned_baseline(warm, short, long, runs) if hasattr(os, "sched_setaffinity") else None
     if not a.no_cli:
         for _rep in range(a.repeat):
+            if a.wait_idle:
+                idles.append(wait_idle(a.wait_idle, 600.0))
             loads.append(os.getloadavg())
             for k, v in cli_runs(short, root / "three.csv", runs, a.workers).items():
                 add(f"cli_{k}", *v)
@@ -286,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     fig["splits"] = splits
     fig["pinned_1core"] = pin
     fig["loadavg"] = loads
+    fig["idle_pct_at_start"] = idles
 
     def med(name: str, i: int = 0) -> float:
         return _median([v[i] for v in rows[name]])
@@ -306,7 +340,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n{a.workers} workers, 3 x {a.duration:.0f} s flights and one {a.long:.0f} s video at "
           f"{w}x{h}; {a.repeat} interleaved repetition(s), load average (1 min) "
           f"{min(la):.2f}-{max(la):.2f} (cluster start {_median(fig['cluster_start_s']):.1f} s, "
-          f"batch warm-up {_median(fig['batch_warm_up_s']):.1f} s)\n")
+          f"batch warm-up {_median(fig['batch_warm_up_s']):.1f} s)"
+          + (f"; CPUs idle at the repetitions' start: "
+             f"{', '.join(f'{x:.0f} %' for x in idles)}" if idles else "") + "\n")
     print("| run | wall s | flights done at s | CPU s | cores busy | speed-up |")
     print("| --- | ---: | ---: | ---: | ---: | ---: |")
 
