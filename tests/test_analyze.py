@@ -295,3 +295,22 @@ def test_resume_after_an_interrupt_gives_the_uninterrupted_outputs(survey, resul
     assert 0 < seen[0] < seen[-1]
     for name in ("frames.csv", "detections.csv", "suspects.csv", "grid.geojson", "footprints.geojson"):
         assert (r.out_dir / name).read_bytes() == (result.out_dir / name).read_bytes(), name
+
+
+def test_analyze_imports_no_heavy_optional_module(survey, tmp_path):
+    """numba (0.4-0.7 s of start-up), dask/distributed and plotting libraries stay out of an
+    analyze run (a fresh process: other tests may have imported them here)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from tarspot.pipeline import AnalyzeOptions, analyze\n"
+        f"analyze({str(survey.video)!r}, {str(survey.log)!r}, AnalyzeOptions(out_dir={str(tmp_path / 'o')!r}, "
+        "sync='manual', time_offset_s=5.0, every_s=1.0, thumbnails=1))\n"
+        "print(' '.join(m for m in ('numba', 'llvmlite', 'dask', 'distributed', 'matplotlib', 'PIL')"
+        " if m in sys.modules))\n"
+    )
+    r = subprocess.run([sys.executable, "-P", "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "", r.stdout
