@@ -14,7 +14,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tarspot.color import LutSegmenter, ReferenceSegmenter, ThresholdSet, paper_sets, resolve_sets
-from tarspot.color.lut import N_COLOURS, clear_memory_cache, colours, get_lut, lookup
+from tarspot.color.lut import N_COLOURS, clear_memory_cache, colours, get_lut, lookup, lut_key
 from tarspot.color.spaces import SRGB_TO_XYZ, convert, rgb2hsv, rgb2lab, rgb2ycbcr
 from tarspot.color.thresholds import (
     ThresholdError,
@@ -51,6 +51,10 @@ def shared_segmenter(cache: Path) -> LutSegmenter:
     with open(cache / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         try:
+            if not list(cache.glob(f"lut-v*-{lut_key(paper_sets())}.npz")):
+                # a table an earlier test left in memory (from another cache dir) would be
+                # returned without ever being written here, and the disk-cache tests need the file
+                clear_memory_cache()
             return LutSegmenter(paper_sets(), cache_dir=cache)
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
@@ -250,7 +254,6 @@ def test_numpy_lookup_matches_numba(seg: LutSegmenter) -> None:
 def test_lut_disk_cache_keyed_by_content(
     lut_cache: Path, seg: LutSegmenter, tmp_path: Path
 ) -> None:
-    from tarspot.color.lut import lut_key
 
     files = list(lut_cache.glob(f"lut-v*-{seg.key}.npz"))
     assert len(files) == 1
@@ -661,6 +664,7 @@ def threshold_sets(draw: st.DrawFn) -> ThresholdSet:
 @settings(max_examples=200, deadline=None)
 @given(s=threshold_sets())
 @example(s=ThresholdSet("s", "rgb", (0.2, 0.0, 0.5), (0.8, 1.0, 0.9)))
+@example(s=ThresholdSet("s", "lab", (0.0, 0.0, -0.0), (0.0, 0.0, -0.0)))  # -0.0 is 0.0
 @example(
     s=ThresholdSet("s", "hsv", (0.964, 0.3, 0.25), (0.042, 1.0, 1.0), hue_wrap=True, invert=True)
 )

@@ -187,7 +187,8 @@ def _three(v: Any, where: str, label: str) -> tuple[float, float, float]:
         raise ThresholdError(f"{where}: {label} must be 3 numbers, got {len(t)}")
     if not all(math.isfinite(x) for x in t):
         raise ThresholdError(f"{where}: {label} must be finite numbers, got {t}")
-    return (t[0], t[1], t[2])
+    # + 0.0 turns -0.0 into 0.0: the same box must have the same key whichever way it was written
+    return (t[0] + 0.0, t[1] + 0.0, t[2] + 0.0)
 
 
 # --- TOML --------------------------------------------------------------------------------------
