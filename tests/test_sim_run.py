@@ -424,3 +424,22 @@ def test_gps_latency_is_fused_with_delay() -> None:
     b = simulate(short("full", 120.0, sensors={"gps_latency_s": 0.2})).metrics()
     assert not b["diverged"]
     assert b["iae_est_x_m_s"] == pytest.approx(a["iae_est_x_m_s"], rel=0.3)
+
+
+def test_simulator_numba_cache_goes_to_the_user_cache_on_a_read_only_install(tmp_path):
+    """tarspot.sim's kernels (cache=True) must not try to write into a read-only site-packages."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import tarspot.color.lut as L\n"
+        "L._package_writable = lambda: False  # what os.access reports on a read-only install\n"
+        "import tarspot.sim.model, numba\n"
+        "print(numba.config.CACHE_DIR)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "TARSPOT_CACHE_DIR")}
+    env["XDG_CACHE_HOME"] = str(tmp_path)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0 and "Traceback" not in r.stderr, r.stderr
+    assert r.stdout.split() == [str(tmp_path / "tarspot" / "numba")]

@@ -110,6 +110,9 @@ def walk_messages(mm: mmap.mmap | bytes, start: int = 16) -> tuple[int, np.ndarr
         return _walk_struct(mm, start)
     if _walk_jit is None:
         try:
+            from tarspot.color.lut import ensure_numba_cache_dir
+
+            ensure_numba_cache_dir()
             import numba
 
             _walk_jit = numba.njit(cache=True, nogil=True)(_walk_py)

@@ -8,6 +8,12 @@ from __future__ import annotations
 
 from typing import Any
 
+from tarspot.color.lut import ensure_numba_cache_dir
+
+# every simulator module compiles numba kernels with cache=True: on a read-only install their
+# cache must go to the user's cache folder, and NUMBA_CACHE_DIR only counts before numba's import
+ensure_numba_cache_dir()
+
 __all__ = ["Scenario", "SimResult", "simulate"]
 
 
