@@ -121,6 +121,11 @@ def command(video: Path, log: Path, out_dir: Path | None, overwrite: bool, no_re
         return
     click.echo(f"suspects: {s['suspects']} ({s['suspects_confirmed']} confirmed)")
     click.echo(f"infected cells: {s['infected_cells']} of {s['grid_cells']} ({s['cell_m']:g} m grid)")
+    if opts.canopy_height_m == 0:
+        # the default puts the leaves on the ground: over a grown crop every offset from the
+        # nadir point is then too long by AGL / (AGL - leaf height), 1.3-1.5x at 4-6 m over maize
+        click.echo("positions: leaves taken at ground level; over a grown crop give their height "
+                   "(--canopy-height M)")
     click.echo(f"frames: {s['frames_sampled']} sampled, {s['frames_kept']} analyzed, "
                f"{s['frames_blurred']} too blurred, {s['frames_failed']} failed to decode")
     click.echo(f"flight quality: {s['quality_headline']}")
