@@ -262,16 +262,41 @@ def _integral(mask: np.ndarray) -> np.ndarray:
 
 
 def _block_means(m: np.ndarray, step: int, nv: int, nu: int) -> np.ndarray:
-    """Mean of ``m`` over ``step``-px blocks (the last row/column of blocks may be smaller)."""
+    """Mean of the 0/1 mask ``m`` over ``step``-px blocks (the last row/column of blocks may be
+    smaller): exact block counts from one summed-area table, divided by the block sizes."""
     H, W = m.shape
-    ph, pw = nv * step - H, nu * step - W
-    pad = np.pad(m, ((0, ph), (0, pw))) if ph or pw else m
-    sums = pad.reshape(nv, step, nu, step).sum(axis=(1, 3), dtype=np.int64)
-    rows = np.full(nv, step)
-    cols = np.full(nu, step)
-    rows[-1] = H - (nv - 1) * step
-    cols[-1] = W - (nu - 1) * step
-    return sums / (rows[:, None] * cols[None, :])
+    vs = np.minimum(np.arange(nv + 1) * step, H)
+    us = np.minimum(np.arange(nu + 1) * step, W)
+    ii = _integral(m)[vs][:, us].astype(np.int64)
+    sums = ii[1:, 1:] - ii[:-1, 1:] - ii[1:, :-1] + ii[:-1, :-1]
+    return sums / (np.diff(vs)[:, None] * np.diff(us)[None, :])
+
+
+def _as_u8(mask: np.ndarray) -> np.ndarray:
+    """A 0/1 mask as contiguous uint8 (a bool array is viewed, not copied)."""
+    m = np.ascontiguousarray(mask)
+    return m.view(np.uint8) if m.dtype == np.bool_ else np.ascontiguousarray(m, dtype=np.uint8)
+
+
+def _empty(columns: Sequence[str]) -> pd.DataFrame:
+    """A table with no rows and float64 ``columns`` (built only when returned: ≈0.3 ms each)."""
+    return pd.DataFrame({c: pd.Series(dtype=np.float64) for c in columns})
+
+
+def _components(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(stats, centroids) of the 8-connected components of a uint8 mask, as OpenCV gives them.
+
+    Labels into 16 bits (OpenCV labels a 720p mask 3-4x faster than into 32 bits; the label image
+    is not used, and stats and centroids are the same); more than 65535 components (OpenCV raises
+    on the overflow): the 32-bit labelling.
+    """
+    import cv2
+
+    try:
+        _, _lab, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8, ltype=cv2.CV_16U)
+    except cv2.error:
+        _, _lab, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+    return stats, cents
 
 
 def _box_sum(ii: np.ndarray, v0: Any, u0: Any, v1: Any, u1: Any) -> Any:
@@ -315,14 +340,13 @@ def detect_frame(
     """
     import cv2
 
-    m = np.ascontiguousarray(mask, dtype=np.uint8)
-    empty = pd.DataFrame({c: pd.Series(dtype=np.float64) for c in DETECTION_COLUMNS})
+    m = _as_u8(mask)
     if not (pose.height_m > 0 and math.isfinite(pose.height_m)) or not m.any():
-        return empty
-    n, _labels, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+        return _empty(DETECTION_COLUMNS)
+    stats, cents = _components(m)
     keep = np.nonzero(stats[1:, cv2.CC_STAT_AREA] >= max(int(min_area_px), 1))[0] + 1
     if keep.size == 0:
-        return empty
+        return _empty(DETECTION_COLUMNS)
     st = stats[keep]
     u = cents[keep, 0].astype(np.float64)
     v = cents[keep, 1].astype(np.float64)
@@ -342,7 +366,7 @@ def detect_frame(
     off = np.arctan2(np.hypot(n0, e0), pose.height_m)
     good = ok0 & np.isfinite(n0) & np.isfinite(e0) & (off <= math.radians(max_off_nadir_deg))
     if not good.any():
-        return empty
+        return _empty(DETECTION_COLUMNS)
     x0 = st[:, cv2.CC_STAT_LEFT].astype(np.int64)
     y0 = st[:, cv2.CC_STAT_TOP].astype(np.int64)
     w = st[:, cv2.CC_STAT_WIDTH].astype(np.int64)
@@ -370,33 +394,33 @@ def detect_frame(
     north = pose.north_m + n0
     east = pose.east_m + e0
     lat, lon, _ = ned_to_geodetic(north, east, np.full(k, pose.down_m + pose.height_m), origin)
-    df = pd.DataFrame(
-        {
-            "frame_index": np.full(k, pose.frame_index, dtype=np.int64),
-            "t_video_s": pose.t_video_s,
-            "t_log_s": pose.t_log_s,
-            "blob": keep.astype(np.int64),
-            "area_px": area,
-            "area_m2": area * px_area,
-            "dry_frac": dry,
-            "score": dry,
-            "u_px": u,
-            "v_px": v,
-            "bbox_u0_px": x0,
-            "bbox_v0_px": y0,
-            "bbox_u1_px": x0 + w,
-            "bbox_v1_px": y0 + h,
-            "north_m": north,
-            "east_m": east,
-            "lat_deg": lat,
-            "lon_deg": lon,
-            "off_nadir_rad": off,
-            "gsd_m": gsd,
-            "sigma_m": sigma,
-            "sharpness": float(sharpness),
-        }
-    )
-    return df[good].reset_index(drop=True)
+    cols: dict[str, Any] = {
+        "frame_index": np.full(k, pose.frame_index, dtype=np.int64),
+        "t_video_s": pose.t_video_s,
+        "t_log_s": pose.t_log_s,
+        "blob": keep.astype(np.int64),
+        "area_px": area,
+        "area_m2": area * px_area,
+        "dry_frac": dry,
+        "score": dry,
+        "u_px": u,
+        "v_px": v,
+        "bbox_u0_px": x0,
+        "bbox_v0_px": y0,
+        "bbox_u1_px": x0 + w,
+        "bbox_v1_px": y0 + h,
+        "north_m": north,
+        "east_m": east,
+        "lat_deg": lat,
+        "lon_deg": lon,
+        "off_nadir_rad": off,
+        "gsd_m": gsd,
+        "sigma_m": sigma,
+        "sharpness": float(sharpness),
+    }
+    # the kept rows only (the table built once: no boolean copy of a full one)
+    sel = np.nonzero(good)[0]
+    return pd.DataFrame({c: x[sel] if isinstance(x, np.ndarray) else x for c, x in cols.items()})
 
 
 def frame_footprint(
@@ -504,9 +528,8 @@ def frame_cell_coverage(
     the cell of their centre. Returns :data:`CELL_COLUMNS` (frame_index, cell_i, cell_j,
     observed_m2, dry_m2).
     """
-    empty = pd.DataFrame({c: pd.Series(dtype=np.float64) for c in CELL_COLUMNS})
     if not (pose.height_m > 0 and math.isfinite(pose.height_m)):
-        return empty
+        return _empty(CELL_COLUMNS)
     H, W = mask.shape
     # ~100 blocks across (8 px at 640-800 px wide, 16 px at 1280, 38 px at 4K): the grid needs
     # block areas, not pixel detail
@@ -537,17 +560,26 @@ def frame_cell_coverage(
     area = 0.5 * np.abs((an - cn) * (be - qe) - (bn - qn) * (ae - ce))
     cen_n = pose.north_m + (an + bn + cn + qn) / 4
     cen_e = pose.east_m + (ae + be + ce + qe) / 4
-    frac = _block_means(np.asarray(mask, dtype=np.uint8), step, len(vs) - 1, len(us) - 1)
+    frac = _block_means(_as_u8(mask), step, len(vs) - 1, len(us) - 1)
     good = np.isfinite(area)
     if not good.any():
-        return empty
+        return _empty(CELL_COLUMNS)
     ci, cj = grid.cell_of(cen_n[good], cen_e[good])
     a = area[good]
     d = a * frac[good]
-    key = pd.DataFrame({"cell_i": ci, "cell_j": cj, "observed_m2": a, "dry_m2": d})
-    out = key.groupby(["cell_i", "cell_j"], sort=True, as_index=False).sum()
-    out.insert(0, "frame_index", np.int64(pose.frame_index))
-    return out
+    # one integer key per cell, ordered as (cell_i, cell_j); the sums stay pandas' (compensated,
+    # in block order), only the multi-column key handling is skipped
+    i0, j0 = ci.min(), cj.min()
+    width = cj.max() - j0 + 1
+    cells, code = np.unique((ci - i0) * width + (cj - j0), return_inverse=True)
+    sums = pd.DataFrame(np.column_stack([a, d])).groupby(code.ravel(), sort=True).sum().to_numpy()
+    return pd.DataFrame({
+        "frame_index": np.int64(pose.frame_index),
+        "cell_i": cells // width + i0,
+        "cell_j": cells % width + j0,
+        "observed_m2": sums[:, 0],
+        "dry_m2": sums[:, 1],
+    })
 
 
 @dataclass(frozen=True)
@@ -735,28 +767,95 @@ def cluster_labels(
 
     Without times every pair is treated as fully decorrelated (absolute sigmas).
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
     n = len(north_m)
     if n == 0:
         return np.zeros(0, dtype=np.int64)
     pts = np.column_stack([north_m, east_m])
-    pairs = cKDTree(pts).query_pairs(options.max_link_m, output_type="ndarray")
-    if len(pairs):
-        a, b = pairs[:, 0], pairs[:, 1]
+    a, b = close_pairs(pts, options.max_link_m)
+    if len(a):
         d = np.hypot(*(pts[a] - pts[b]).T)
         s = np.asarray(sigma_m, float)
         dt = np.full(len(a), np.inf) if t_s is None else np.asarray(t_s, float)[a] - np.asarray(t_s, float)[b]
         dt = np.where(np.isfinite(dt), dt, np.inf)
         sel = d <= link_radius_m(s[a], s[b], dt, options)
         a, b = a[sel], b[sel]
-    else:
-        a = b = np.zeros(0, dtype=np.int64)
-    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
+    labels = component_labels(n, a, b)
     return _split_wide(pts, labels.astype(np.int64), options)
+
+
+def close_pairs(pts: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``(a, b)``, ``a < b``, of the (N, 2) points at most ``radius`` apart (Euclidean).
+
+    Points are binned into ``radius``-sized squares, and each bin is compared with itself and the
+    four neighbours ahead of it, so only nearby points are ever paired (no tree; points spread
+    over more than 2**30 radii are swept along north instead). Non-finite points pair with nothing. Each pair comes once, in no particular order.
+    """
+    none = np.zeros(0, dtype=np.int64)
+    pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+    idx = np.nonzero(np.isfinite(pts).all(axis=1))[0]
+    if len(idx) < 2 or not radius > 0:
+        return none, none.copy()
+    p = pts[idx]
+    pos = np.arange(len(p))
+    spans: list[tuple[np.ndarray, np.ndarray]] = []  # (first, end) positions in ``order``, per point
+    cell = p / (radius * (1.0 + 1e-9))  # bins a hair wider than the radius: no pair missed by rounding
+    cell -= cell.min(axis=0)
+    if cell.max() < 2**30:
+        ci, cj = np.floor(cell).astype(np.int64).T
+        width = int(cj.max()) + 3  # columns -1 .. max+1 never wrap onto another row
+        key = ci * width + cj + 1
+        order = np.argsort(key, kind="stable")
+        sk = key[order]
+        for di, dj in ((0, 0), (0, 1), (1, -1), (1, 0), (1, 1)):
+            target = sk + di * width + dj
+            hi = np.searchsorted(sk, target, side="right")
+            spans.append((pos + 1 if di == dj == 0 else np.searchsorted(sk, target, side="left"), hi))
+    else:  # spread over more than 2**30 radii: a sweep along north (rounding is monotonic)
+        order = np.argsort(p[:, 0], kind="stable")
+        sn = p[order, 0]
+        spans.append((pos + 1, np.searchsorted(sn, sn + radius, side="right")))
+    aa, bb = [], []
+    for lo, hi in spans:
+        cnt = np.maximum(hi - lo, 0)
+        total = int(cnt.sum())
+        if total == 0:
+            continue
+        aa.append(np.repeat(pos, cnt))
+        bb.append(np.repeat(lo - np.cumsum(cnt) + cnt, cnt) + np.arange(total))
+    if not aa:
+        return none, none.copy()
+    ia, ib = order[np.concatenate(aa)], order[np.concatenate(bb)]
+    q = p[ia] - p[ib]
+    near = np.hypot(q[:, 0], q[:, 1]) <= radius
+    return idx[np.minimum(ia, ib)[near]], idx[np.maximum(ia, ib)[near]]
+
+
+def component_labels(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected-component id of each of ``n`` nodes of the undirected graph with edges ``a``-``b``.
+
+    Components are numbered 0, 1, ... in the order of their lowest node index (node 0's component
+    is 0), the numbering of ``scipy.sparse.csgraph.connected_components``. Minimum-label
+    propagation with pointer jumping, in numpy.
+    """
+    lab = np.arange(n, dtype=np.int64)
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
+    if n == 0:
+        return lab
+    while len(a):
+        m = np.minimum(lab[a], lab[b])
+        new = lab.copy()
+        np.minimum.at(new, a, m)
+        np.minimum.at(new, b, m)
+        while True:  # each label points at a node of its own component: follow to the root
+            nxt = new[new]
+            if np.array_equal(nxt, new):
+                break
+            new = nxt
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    return np.unique(lab, return_inverse=True)[1].astype(np.int64)
 
 
 def _split_wide(pts: np.ndarray, labels: np.ndarray, options: ClusterOptions) -> np.ndarray:

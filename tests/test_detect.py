@@ -284,3 +284,107 @@ def test_grid_min_area_drops_specks_from_the_grid_but_not_blobs():
     assert all_dry == pytest.approx(500 * px, rel=0.02)
     assert big_dry == pytest.approx(400 * px, rel=0.02)
     assert n_all == n_big == 101  # detections are unaffected
+
+
+# ---------------------------------------------------------------------------------- fast paths
+def test_close_pairs_and_components_equal_scipy_kdtree_and_csgraph():
+    """The numpy neighbour search and labelling give exactly scipy's pairs and component ids
+    (the suspects' order and ids depend on that numbering), on clustered, tied and far points."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        n = int(rng.integers(0, 300))
+        pts = rng.normal(size=(n, 2)) * float(rng.choice([0.5, 5.0, 40.0]))
+        if trial % 3 == 0:
+            pts = np.round(pts * 2) / 2  # duplicates and pairs at exactly the radius
+        if trial % 5 == 0 and n > 2:
+            pts[0] = (1e7, -3e6)  # a point far from the rest
+        r = float(rng.choice([0.3, 0.5, 2.5]))
+        if trial % 10 == 1:
+            r = 1e-9 if trial % 20 == 1 else r  # bins beyond int64 keys: the one-axis binning
+            pts[: n // 2] *= 1e10
+        a, b = D.close_pairs(pts, r)
+        assert (a < b).all()
+        got = np.column_stack([a, b]).reshape(-1, 2)
+        got = got[np.lexsort((got[:, 1], got[:, 0]))]
+        ref = cKDTree(pts.reshape(-1, 2)).query_pairs(r, output_type="ndarray").reshape(-1, 2)
+        ref = ref[np.lexsort((ref[:, 1], ref[:, 0]))]
+        assert np.array_equal(got, ref)
+        g = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
+        assert np.array_equal(D.component_labels(n, a, b), connected_components(g, directed=False)[1])
+    # non-finite points pair with nothing
+    a, b = D.close_pairs(np.array([[0.0, 0.0], [np.nan, 0.0], [0.1, 0.0]]), 1.0)
+    assert a.tolist() == [0] and b.tolist() == [2]
+
+
+def test_aggregate_runs_without_importing_scipy():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np, pandas as pd\n"
+        "from tarspot import detect as D\n"
+        "from tarspot.geo.earth import Origin\n"
+        "n = 200; rng = np.random.default_rng(0)\n"
+        "d = pd.DataFrame({c: rng.random(n) for c in D.DETECTION_COLUMNS})\n"
+        "d['north_m'] *= 30; d['east_m'] *= 30; d['frame_index'] = np.arange(n) // 4\n"
+        "s = D.aggregate(d, origin=Origin(40.0, -88.0, 200.0, 'wgs84'))\n"
+        "assert len(s) > 1\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_components_16_bit_labels_and_overflow_fallback():
+    import cv2
+
+    rng = np.random.default_rng(3)
+    sparse = cv2.dilate((rng.random((360, 640)) < 0.02).astype(np.uint8), np.ones((2, 2), np.uint8))
+    dots = np.zeros((720, 1280), np.uint8)
+    dots[::2, ::2] = 1  # 230,400 blobs: more than 16-bit labels hold
+    for m in (sparse, dots):
+        stats, cents = D._components(m)
+        _, _, ref_stats, ref_cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+        assert np.array_equal(stats, ref_stats) and np.array_equal(cents, ref_cents)
+    det = D.detect_frame(dots.astype(bool), pose(), PinholeCam(width=1280, height=720, fx=640, fy=640,
+                                                              cx=640, cy=360),
+                         origin=ORIGIN, min_area_px=1, project=pinhole_to_ground)
+    assert len(det) == 230_400 and det["area_px"].eq(1).all()
+
+
+def test_block_means_and_cell_sums_equal_direct_computation():
+    rng = np.random.default_rng(5)
+    for H, W, step in ((720, 1280, 12), (37, 53, 8), (8, 8, 8), (100, 7, 8)):
+        m = (rng.random((H, W)) < 0.3).astype(np.uint8)
+        nv, nu = -(-H // step), -(-W // step)
+        ref = np.array([[m[i * step:(i + 1) * step, j * step:(j + 1) * step].mean() for j in range(nu)]
+                        for i in range(nv)])
+        assert np.array_equal(D._block_means(m, step, nv, nu), ref)
+    # the per-frame cell table: pandas' group-by of the blocks (compensated sums) on a tilted view
+    cam = PinholeCam(width=640, height=360, fx=320, fy=320, cx=320, cy=180)
+    m = rng.random((360, 640)) < 0.2
+    p = pose(roll_rad=0.2, pitch_rad=-0.1, yaw_rad=0.7, north_m=-3.3, east_m=12.1)
+    g = D.GridSpec(cell_m=2.0, azimuth_rad=0.4)
+    cells = D.frame_cell_coverage(m, p, cam, g, step_px=8, project=pinhole_to_ground)
+    us, vs = np.arange(0, 641, 8.0), np.arange(0, 361, 8.0)
+    uu, vv = np.meshgrid(us, vs)
+    dn, de, ok = pinhole_to_ground(cam, uu.ravel(), vv.ravel(), roll_rad=0.2, pitch_rad=-0.1,
+                                   yaw_rad=0.7, height_m=p.height_m)
+    assert np.asarray(ok).all()
+    dn, de = np.asarray(dn).reshape(uu.shape), np.asarray(de).reshape(uu.shape)
+    area = 0.5 * np.abs((dn[:-1, :-1] - dn[1:, 1:]) * (de[:-1, 1:] - de[1:, :-1])
+                        - (dn[:-1, 1:] - dn[1:, :-1]) * (de[:-1, :-1] - de[1:, 1:]))
+    cn = p.north_m + (dn[:-1, :-1] + dn[:-1, 1:] + dn[1:, 1:] + dn[1:, :-1]) / 4
+    ce = p.east_m + (de[:-1, :-1] + de[:-1, 1:] + de[1:, 1:] + de[1:, :-1]) / 4
+    ci, cj = g.cell_of(cn.ravel(), ce.ravel())
+    frac = m.reshape(45, 8, 80, 8).mean(axis=(1, 3)).ravel()
+    ref = (pd.DataFrame({"cell_i": ci, "cell_j": cj, "observed_m2": area.ravel(),
+                         "dry_m2": area.ravel() * frac})
+           .groupby(["cell_i", "cell_j"], as_index=False).sum())
+    ref.insert(0, "frame_index", np.int64(7))
+    assert len(ref) > 10
+    pd.testing.assert_frame_equal(cells, ref, check_exact=True)
