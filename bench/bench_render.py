@@ -105,7 +105,13 @@ def _cpu_s() -> float:
     return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
-def measure(res: str, frames: int, preset: str, sim_file: str | None = None) -> dict[str, Any]:
+def measure(
+    res: str,
+    frames: int,
+    preset: str,
+    sim_file: str | None = None,
+    tile_process: bool | None = None,
+) -> dict[str, Any]:
     """Render ``frames`` frames at ``res`` (truth included) with the importable tarspot.
 
     ``sim_file``: a pickled ``(_Sim, clock_offset_s)`` (the simulated survey); default the
@@ -127,7 +133,7 @@ def measure(res: str, frames: int, preset: str, sim_file: str | None = None) -> 
         )  # fmt: skip
     kwargs: dict[str, Any] = {}
     if "tile_process" in inspect.signature(render_survey).parameters:
-        kwargs["tile_process"] = None  # the default choice
+        kwargs["tile_process"] = tile_process  # None: the default choice
     with tempfile.TemporaryDirectory() as tmp:
         load0 = os.getloadavg()
         t0 = time.perf_counter()
@@ -174,10 +180,12 @@ def _extract(rev: str, dest: Path) -> Path:
     return dest
 
 
-def measure_ref(rev_tree: Path, res: str, frames: int, preset: str, path: str) -> dict[str, Any]:
+def measure_ref(
+    rev_tree: Path, res: str, frames: int, preset: str, sim_file: str | None
+) -> dict[str, Any]:
     env = dict(os.environ, PYTHONPATH=str(rev_tree))
     out = subprocess.run(
-        [sys.executable, __file__, "--_one", res, str(frames), preset, path],
+        [sys.executable, __file__, "--_one", res, str(frames), preset, sim_file or ""],
         env=env,
         check=True,
         capture_output=True,
@@ -212,6 +220,11 @@ def main() -> None:
         help=f"render the full 60 s 1080p clip ({CLIP_FRAMES} frames) and 300 frames at 720p",
     )
     ap.add_argument("--ref", metavar="REV", help="also measure tarspot at this git revision")
+    ap.add_argument(
+        "--tiles-in-process",
+        action="store_true",
+        help="generate field tiles in the render loop (render_survey(tile_process=False))",
+    )
     ap.add_argument("--_one", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args._one:
@@ -232,7 +245,9 @@ def main() -> None:
             with open(sim_file, "wb") as fh:
                 pickle.dump(simulated_survey(), fh)
         for res, frames in runs:
-            row = measure(res, frames, args.preset, sim_file)
+            row = measure(
+                res, frames, args.preset, sim_file, False if args.tiles_in_process else None
+            )
             row["label"] = "current"
             rows.append(row)
             print(json.dumps(row), flush=True)
