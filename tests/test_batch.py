@@ -273,7 +273,8 @@ def _worker_config() -> tuple[Any, Any]:
     import dask.config
 
     return (dask.config.get("distributed.worker.profile.enabled"),
-            dask.config.get("distributed.admin.tick.interval"))
+            dask.config.get("distributed.admin.tick.interval"),
+            dask.config.get("distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"))
 
 
 def test_local_cluster_is_tuned_for_long_tasks() -> None:
@@ -282,7 +283,7 @@ def test_local_cluster_is_tuned_for_long_tasks() -> None:
 
     with open_client(workers=1, dashboard=False) as (c, info):
         assert info.local and info.n_workers == 1 and info.n_threads == 1
-        assert set(c.run(_worker_config).values()) == {(False, "1s")}
+        assert set(c.run(_worker_config).values()) == {(False, "1s", None)}
 
 
 def test_single_flight_paths_do_not_import_dask() -> None:

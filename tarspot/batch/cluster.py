@@ -103,7 +103,14 @@ def local_cluster_config(*, dashboard: bool) -> dict[str, Any]:
     analyses. A health check per second is plenty here; the profiler and a 2 Hz system monitor
     only feed a dashboard, so they are kept only when one is served and bokeh can draw it.
     """
-    cfg: dict[str, Any] = {"distributed.admin.tick.interval": "1s"}
+    cfg: dict[str, Any] = {
+        "distributed.admin.tick.interval": "1s",
+        # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 for its workers, which turns off glibc's
+        # adaptive mmap threshold: every frame-sized numpy buffer is then mmap'ed, page-faulted
+        # and unmapped again. Measured on a 60 s 640x360 flight single-threaded: 0.22-0.34 s of
+        # system time per flight with it, 0.03-0.09 s without, same user time.
+        "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    }
     if not (dashboard and importlib.util.find_spec("bokeh") is not None):
         cfg["distributed.worker.profile.enabled"] = False
         cfg["distributed.admin.system-monitor.interval"] = "5s"
