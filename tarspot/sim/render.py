@@ -800,7 +800,10 @@ def _tile_worker_main() -> None:  # pragma: no cover - runs in the worker proces
     field = Field(pickle.load(proto_in), cache_tiles=0)
     size_px = Field.TILE_PX
     while True:
-        req = pickle.load(proto_in)
+        try:
+            req = pickle.load(proto_in)
+        except EOFError:  # the parent went away
+            break
         if req is None:
             break
         ty, tx, texel = req
