@@ -284,18 +284,47 @@ def _empty(columns: Sequence[str]) -> pd.DataFrame:
 
 
 def _components(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(stats, centroids) of the 8-connected components of a uint8 mask, as OpenCV gives them.
+    """(stats, centroids) of the 8-connected components 1..n of a uint8 mask (rows 0..n-1), exactly
+    as ``cv2.connectedComponentsWithStats`` gives them for components 1..n.
 
-    Labels into 16 bits (OpenCV labels a 720p mask 3-4x faster than into 32 bits; the label image
-    is not used, and stats and centroids are the same); more than 65535 components (OpenCV raises
-    on the overflow): the 32-bit labelling.
+    Two shortcuts, neither changing a number: labels are 16-bit (OpenCV labels several times
+    faster than into 32 bits; more than 65535 components make it raise, then 32 bits), and only
+    the rows holding mask pixels are labelled: of each run of empty rows an even number is left
+    out, keeping one or two as a separator, so no component joins another and the 2x2 blocks
+    OpenCV scans keep their alignment (same label order). A component's rows are contiguous, so
+    its top row and its row sum shift by one offset (OpenCV's centroid is its integer pixel sum
+    over the area, recovered exactly from the compacted one).
     """
     import cv2
 
+    H = m.shape[0]
+    filled = np.flatnonzero(m.any(axis=1))
+    src = None
+    if 0 < len(filled) < 0.6 * H:
+        gap = np.diff(filled) - 1  # empty rows between consecutive filled rows
+        keep_empty = np.where(gap % 2 == 1, 1, np.minimum(gap, 2))
+        rows = np.zeros(H, bool)
+        rows[: filled[0] % 2] = True  # leading empty rows: keep their parity
+        rows[filled] = True
+        rows[filled[:-1][keep_empty >= 1] + 1] = True
+        rows[filled[:-1][keep_empty >= 2] + 2] = True
+        src = np.flatnonzero(rows)  # compacted row r is source row src[r]
+        m = np.ascontiguousarray(m[src])
     try:
         _, _lab, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8, ltype=cv2.CV_16U)
     except cv2.error:
         _, _lab, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+    stats, cents = stats[1:], cents[1:]
+    if src is not None and len(stats):
+        top = stats[:, cv2.CC_STAT_TOP]
+        off = src[top] - top
+        if off.any():
+            area = stats[:, cv2.CC_STAT_AREA].astype(np.int64)
+            row_sum = np.rint(cents[:, 1] * area).astype(np.int64) + off * area
+            cents = cents.copy()
+            cents[:, 1] = np.where(off != 0, row_sum / area, cents[:, 1])
+            stats = stats.copy()
+            stats[:, cv2.CC_STAT_TOP] = src[top]
     return stats, cents
 
 
@@ -343,13 +372,14 @@ def detect_frame(
     m = _as_u8(mask)
     if not (pose.height_m > 0 and math.isfinite(pose.height_m)) or not m.any():
         return _empty(DETECTION_COLUMNS)
-    stats, cents = _components(m)
-    keep = np.nonzero(stats[1:, cv2.CC_STAT_AREA] >= max(int(min_area_px), 1))[0] + 1
-    if keep.size == 0:
+    stats, cents = _components(m)  # component c + 1 in row c
+    kept = np.nonzero(stats[:, cv2.CC_STAT_AREA] >= max(int(min_area_px), 1))[0]
+    if kept.size == 0:
         return _empty(DETECTION_COLUMNS)
-    st = stats[keep]
-    u = cents[keep, 0].astype(np.float64)
-    v = cents[keep, 1].astype(np.float64)
+    keep = kept + 1  # OpenCV's label
+    st = stats[kept]
+    u = cents[kept, 0].astype(np.float64)
+    v = cents[kept, 1].astype(np.float64)
     proj = project or _default_project()
     att = {"roll_rad": pose.roll_rad, "pitch_rad": pose.pitch_rad, "yaw_rad": pose.yaw_rad}
     uu = np.concatenate([u, u + 1.0, u])

@@ -339,17 +339,39 @@ def test_aggregate_runs_without_importing_scipy():
     assert out.stdout.strip() == "[]"
 
 
-def test_components_16_bit_labels_and_overflow_fallback():
+def test_components_equal_opencv_full_frame_labelling():
+    """16-bit labels of the rows holding pixels only: OpenCV's stats, centroids and label order
+    of the whole frame, bit for bit (row gaps of every parity, blobs at the edges, overflow)."""
     import cv2
 
     rng = np.random.default_rng(3)
-    sparse = cv2.dilate((rng.random((360, 640)) < 0.02).astype(np.uint8), np.ones((2, 2), np.uint8))
+    masks = [cv2.dilate((rng.random((360, 640)) < 0.02).astype(np.uint8), np.ones((2, 2), np.uint8))]
     dots = np.zeros((720, 1280), np.uint8)
     dots[::2, ::2] = 1  # 230,400 blobs: more than 16-bit labels hold
-    for m in (sparse, dots):
-        stats, cents = D._components(m)
-        _, _, ref_stats, ref_cents = cv2.connectedComponentsWithStats(m, connectivity=8)
-        assert np.array_equal(stats, ref_stats) and np.array_equal(cents, ref_cents)
+    masks.append(dots)
+    for t in range(300):
+        H, W = (720, 1280) if t % 25 == 0 else (int(rng.integers(1, 120)), int(rng.integers(1, 160)))
+        m = np.zeros((H, W), np.uint8)
+        for _ in range(int(rng.integers(0, 25))):
+            y, x = int(rng.integers(0, H)), int(rng.integers(0, W))
+            h, w = int(rng.integers(1, 10)), int(rng.integers(1, 10))
+            if t % 3 == 0:
+                m[y:y + h, x:x + w] = 1
+            elif t % 3 == 1:
+                cv2.ellipse(m, (x, y), (w, h), float(rng.uniform(0, 180)), 0, 360, 1, -1)
+            else:
+                m[y:y + h, x:x + w] = rng.random(m[y:y + h, x:x + w].shape) < 0.5
+        masks.append(m)
+    threads = cv2.getNumThreads()
+    try:
+        for n_threads in (1, 2):
+            cv2.setNumThreads(n_threads)
+            for m in masks:
+                stats, cents = D._components(m)
+                _, _, ref_stats, ref_cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+                assert np.array_equal(stats, ref_stats[1:]) and np.array_equal(cents, ref_cents[1:])
+    finally:
+        cv2.setNumThreads(threads)
     det = D.detect_frame(dots.astype(bool), pose(), PinholeCam(width=1280, height=720, fx=640, fy=640,
                                                               cx=640, cy=360),
                          origin=ORIGIN, min_area_px=1, project=pinhole_to_ground)
