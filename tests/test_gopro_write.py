@@ -302,8 +302,9 @@ def test_video_packets_unchanged_by_the_added_track(tmp_path: Path) -> None:
         with av.open(str(path)) as c:
             return [bytes(p) for p in c.demux(c.streams.video[0]) if p.size]
 
-    a = write_recording(tmp_path / "GH010001.MP4", n_frames=20)[0]
-    b = write_recording(tmp_path / "plain.mp4", n_frames=20, gpmf=False)[0]
+    # reproducible: without it libx264 (mbtree) may encode identical frames differently run to run
+    a = write_recording(tmp_path / "GH010001.MP4", n_frames=20, reproducible=True)[0]
+    b = write_recording(tmp_path / "plain.mp4", n_frames=20, gpmf=False, reproducible=True)[0]
     assert packets(a) == packets(b)
 
 
