@@ -12,6 +12,18 @@ from typing import IO, Any
 from tarspot.errors import OutputExistsError
 
 
+def plain_permissions(path: str | os.PathLike[str]) -> None:
+    """Give ``path`` the permissions a plain ``open()`` would (0666 minus the umask).
+
+    ``tempfile.mkstemp``, the start of every atomic write, creates files readable by the owner
+    only; outputs (maps, videos, logs) are meant to be shared.
+    """
+    umask = os.umask(0)
+    os.umask(umask)
+    with contextlib.suppress(OSError):
+        os.chmod(path, 0o666 & ~umask)
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str], *, overwrite: bool = True) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success rename it onto ``path``.
@@ -26,10 +38,7 @@ def atomic_path(path: str | os.PathLike[str], *, overwrite: bool = True) -> Iter
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".part", dir=target.parent)
     os.close(fd)
     tmp_path = Path(tmp)
-    # mkstemp creates 0600; give outputs the permissions a plain open() would (0666 & ~umask).
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp_path, 0o666 & ~umask)
+    plain_permissions(tmp_path)
     try:
         yield tmp_path
         os.replace(tmp_path, target)

@@ -10,11 +10,9 @@ of GDAL column types. Strings from input files go through the json / csv / XML e
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import json
 import math
-import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,7 +21,7 @@ from xml.sax.saxutils import escape as xml_escape
 import numpy as np
 import pandas as pd
 
-from tarspot.atomic import atomic_open
+from tarspot.atomic import atomic_open, plain_permissions
 from tarspot.atomic import write_text as _atomic_write_text
 
 
@@ -34,10 +32,7 @@ def publish(path: str | Path) -> Path:
     product is meant to be shared.
     """
     p = Path(path)
-    umask = os.umask(0)
-    os.umask(umask)
-    with contextlib.suppress(OSError):
-        os.chmod(p, 0o666 & ~umask)
+    plain_permissions(p)
     return p
 
 

@@ -4,6 +4,7 @@ independent KLV walk reads back every value, modifier and quirk that was written
 from __future__ import annotations
 
 import datetime as dt
+import os
 import struct
 from fractions import Fraction
 from pathlib import Path
@@ -623,3 +624,13 @@ def test_saturated_imu_is_clipped_like_a_sensor(
     g = streams_of(gpmd_packets(path)[0][2])["GYRO"]["GYRO"]
     assert g[:, 1].tolist() == [32767, -32768]  # X is stored second with ORIN "ZXY"
     assert "saturated" in caplog.text
+
+
+def test_written_video_has_normal_permissions(tmp_path: Path) -> None:
+    """The MP4 is shared like any file (0666 minus the umask), not left 0600 by mkstemp."""
+    old = os.umask(0o022)
+    try:
+        (p,) = write_recording(tmp_path / "GH010003.MP4", n_frames=3)
+    finally:
+        os.umask(old)
+    assert (p.stat().st_mode & 0o777) == 0o644

@@ -30,6 +30,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from tarspot.atomic import plain_permissions
 from tarspot.errors import InputError, OutputExistsError
 from tarspot.video import mp4box
 
@@ -407,6 +408,7 @@ class GoProWriter:
         final.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part", dir=final.parent)
         os.close(fd)
+        plain_permissions(tmp)  # mkstemp's 0600 would make the video private to its writer
         ch = _Chapter(number, final, Path(tmp), first_frame=self._n_frames)
         self._chapters.append(ch)
         container = av.open(str(ch.tmp), "w", format="mp4")
