@@ -279,7 +279,7 @@ def _as_u8(mask: np.ndarray) -> np.ndarray:
 
 
 def _empty(columns: Sequence[str]) -> pd.DataFrame:
-    """A table with no rows and float64 ``columns`` (built only when returned: ≈0.3 ms each)."""
+    """A table with no rows and float64 ``columns`` (built only when returned: 0.25-0.8 ms)."""
     return pd.DataFrame({c: pd.Series(dtype=np.float64) for c in columns})
 
 
