@@ -377,7 +377,7 @@ def process_frame(
     if ctx.grid_min_area_m2 > 0 and pose.height_m > 0:
         # the grid counts dry pixels of blobs at least this large on the ground (nadir GSD)
         gsd = max(pose.height_m, 0.1) / float(getattr(ctx.camera, "fx", 1000.0))
-        cm = blobs_at_least(m, int(np.ceil(ctx.grid_min_area_m2 / (gsd * gsd))))
+        cm = postprocess(m, open_px=0, min_area_px=int(np.ceil(ctx.grid_min_area_m2 / (gsd * gsd))))
     cells = D.frame_cell_coverage(cm, pose, ctx.camera, ctx.grid, project=ctx.project)
     fp = D.frame_footprint(pose, ctx.camera, project=ctx.project)
     return scores, det, cells, fp
@@ -433,33 +433,6 @@ class RayCache:
                                     height_m=height_m, max_range_m=max_range_m)
         d = self.rays(cam, uu, vv) @ R_nc(cam, roll_rad, pitch_rad, yaw_rad).T
         return intersect_plane(d, height_m, max_range_m=max_range_m)
-
-
-def blobs_at_least(mask: np.ndarray, min_px: int) -> np.ndarray:
-    """The pixels of 8-connected blobs of at least ``min_px`` pixels: a new (H, W) bool array.
-
-    The same pixels as ``color.postprocess(mask, open_px=0, min_area_px=min_px)``, about 3x
-    faster on a 720p frame: 16-bit labels (OpenCV labels several times faster than into 32-bit)
-    and the kept labels mapped by a 65536-entry ``cv2.LUT`` instead of a numpy gather (which first
-    widens the label image to 64-bit indices). More than 65535 blobs: the 32-bit path.
-    """
-    import cv2
-
-    from tarspot.color import postprocess
-
-    m = np.ascontiguousarray(mask, dtype=bool)
-    if min_px <= 1:
-        return m.copy()
-    try:
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(m.view(np.uint8), connectivity=8,
-                                                                ltype=cv2.CV_16U)
-    except cv2.error:  # label overflow
-        return postprocess(m, open_px=0, min_area_px=min_px)
-    keep = np.zeros(65536, np.uint8)
-    keep[:n] = stats[:, cv2.CC_STAT_AREA] >= min_px
-    keep[0] = 0
-    out: np.ndarray = cv2.LUT(labels, keep).view(bool)
-    return out
 
 
 def crop_thumbnail(image: np.ndarray, det_row: Any, *, size: int = 128) -> bytes:

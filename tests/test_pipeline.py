@@ -273,18 +273,29 @@ def test_report_decimation_keeps_each_buckets_first_min_and_max():
         assert np.array_equal(decimate_minmax(y, 1000), by_loop(y, 1000)), trial
 
 
-def test_blobs_at_least_equals_postprocess():
+def test_min_area_filter_equals_plain_32bit_labelling():
+    """postprocess's min-area step (16-bit labels + cv2.LUT) keeps the same pixels as 32-bit labels."""
+    import cv2
+
     from tarspot.color import postprocess
+
+    def plain(m, min_px):
+        if min_px <= 1:
+            return m.copy()
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(m.view(np.uint8), connectivity=8)
+        keep = stats[:, cv2.CC_STAT_AREA] >= min_px
+        keep[0] = False
+        return keep[labels]
 
     rng = np.random.default_rng(2)
     for trial in range(12):
         h, w = int(rng.integers(20, 400)), int(rng.integers(20, 700))
         m = rng.random((h, w)) < rng.uniform(0.01, 0.6)
         for min_px in (0, 1, 2, 5, 17, 400):
-            want = postprocess(m, open_px=0, min_area_px=min_px)
-            got = P.blobs_at_least(m, min_px)
+            want = plain(m, min_px)
+            got = postprocess(m, open_px=0, min_area_px=min_px)
             assert got.dtype == bool and np.array_equal(got, want), (trial, min_px)
     many = np.zeros((720, 1280), bool)
     many[::2, ::2] = True  # 230,400 one-pixel blobs: more than 16-bit labels hold
-    assert np.array_equal(P.blobs_at_least(many, 2), postprocess(many, open_px=0, min_area_px=2))
-    assert P.blobs_at_least(many, 1).sum() == many.sum()
+    assert np.array_equal(postprocess(many, open_px=0, min_area_px=2), plain(many, 2))
+    assert postprocess(many, open_px=0, min_area_px=1).sum() == many.sum()
